@@ -1,0 +1,267 @@
+"""The `sphsim` command line: a thin layer over the Python API."""
+
+from __future__ import annotations
+
+import functools
+import signal
+import sys
+import time
+
+import click
+
+from . import __version__
+from .errors import InputError, OutputError, SphsimError, UnstableError
+
+
+def fail(e: SphsimError) -> None:
+    click.echo(f"sphsim: error: {e}", err=True)
+    sys.exit(e.exit_code)
+
+
+def friendly(fn):
+    """Turn sphsim errors into one line and an exit status, never a traceback."""
+
+    @functools.wraps(fn)
+    def wrapper(*a, **k):
+        try:
+            return fn(*a, **k)
+        except SphsimError as e:
+            fail(e)
+
+    return wrapper
+
+
+def set_threads(threads: int | None) -> None:
+    if threads is None:
+        return
+    import numba
+
+    if not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+        raise InputError(f"--threads {threads}: this machine allows 1..{numba.config.NUMBA_NUM_THREADS}")
+    numba.set_num_threads(threads)
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB"):
+        if n < 1024 or unit == "TB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TB"
+
+
+def summary_text(sim, s: dict, out) -> str:
+    sc = sim.scene
+    r = s["density_ratio"]
+    dt_word = "adaptive (CFL)" if s["adaptive"] else "fixed"
+    lines = [
+        f"scene      {sc.source}  ({sc['scene.name'] or 'unnamed'}, {sim.dim}D, {sc['scene.precision']})",
+        f"particles  {s['particles']:,} now, up to {s['capacity']:,}; mass {sc['fluid.mass']:.4g} kg, "
+        f"spacing {sc['fluid.spacing']:.4g} m, h {sc['fluid.h']:.4g} m (h/spacing {sc['fluid.h_ratio']:.3g})",
+        f"neighbours {s['mean_neighbours']:.1f} per particle (max {s['max_neighbours']}); "
+        f"{s['lattice_neighbours']} inside a resting lattice",
+        f"density    rho/rho0 mean {r[0]:.4f}, min {r[1]:.4f}, max {r[2]:.4f} "
+        f"(rho0 = {sc['fluid.rest_density']:.6g} kg/m^{sim.dim})",
+        f"sound      c = {sim.c:.4g} m/s ({sc['eos.model']} EOS)",
+        f"dt limits  sound {s['dt_sound']:.3g} s, force {s['dt_force']:.3g} s, viscosity "
+        f"{s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, {dt_word}",
+        f"output     {out}: {s['frames']} frames every {sc['output.interval']:g} s, about "
+        f"{human_bytes(s['output_bytes'])} before compression; solver memory "
+        f"{human_bytes(s['memory_bytes'])}",
+    ]
+    if not s["adaptive"] and s["dt"] > min(s["dt_sound"], s["dt_force"], s["dt_viscosity"]):
+        lines.append(f"warning    the fixed dt {s['dt']:.3g} s is above the CFL limit; the run may go "
+                     "unstable (time.dt = 0 picks the step for you)")
+    return "\n".join(lines)
+
+
+class Progress:
+    """A progress bar on scene time: steps, particles, steps/s, time left."""
+
+    def __init__(self, sim, quiet: bool):
+        self.sim, self.quiet = sim, quiet
+        self.bar = None
+        self.t0 = time.perf_counter()
+        self.s0 = sim.steps
+        self.last = 0.0
+        if not quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=round(sim.scene["time.duration"], 6), unit="s", file=sys.stderr,
+                            bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}{postfix}]",
+                            initial=round(sim.time, 6), dynamic_ncols=True)
+
+    def __call__(self, sim) -> None:
+        if self.bar is None:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.2:
+            return
+        self.last = now
+        sps = (sim.steps - self.s0) / max(now - self.t0, 1e-9)
+        self.bar.n = round(min(sim.time, self.bar.total), 6)
+        self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s", refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.n = round(min(self.sim.time, self.bar.total), 6)
+            self.bar.close()
+
+
+def _sigterm(*_):
+    raise KeyboardInterrupt
+
+
+class LazyGroup(click.Group):
+    """Commands whose modules are heavy (PyVista, matplotlib) load only when used."""
+
+    LAZY = {"render": ("sphsim.render", "render_command"),
+            "export": ("sphsim.export", "export_command"),
+            "bench": ("sphsim.bench", "bench_command")}
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
+
+    def get_command(self, ctx, name):
+        if name in self.LAZY:
+            import importlib
+
+            mod, attr = self.LAZY[name]
+            try:
+                return getattr(importlib.import_module(mod), attr)
+            except ImportError as e:
+                raise click.ClickException(f"`sphsim {name}` is unavailable: {e}") from None
+        return super().get_command(ctx, name)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="sphsim")
+def cli():
+    """sphsim: fast, honest SPH fluid simulation.
+
+    \b
+    sphsim run [SCENE.toml]      simulate a scene (default: the built-in dam break) to HDF5
+    sphsim render OUT.h5         make a movie or pictures of a run
+    sphsim export OUT.h5         write VTK files for ParaView or Blender
+    sphsim bench                 time the solver against particle count; --accuracy for the trade
+    sphsim params                list every scene parameter with unit, default and range
+    sphsim check SCENE.toml      validate a scene and print its summary without running
+    """
+
+
+@cli.command()
+@click.argument("scene", required=False, type=click.Path(dir_okay=True))
+@click.option("--out", "out", type=click.Path(), help="Output HDF5 file (overrides output.path).")
+@click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
+              help="Override a scene parameter, e.g. --set fluid.spacing=0.1 (repeatable).")
+@click.option("--threads", type=int, help="Numba threads (default: all cores).")
+@click.option("--resume", "resume", type=click.Path(), help="Continue the run in this HDF5 file.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--max-steps", type=int, help="Stop after this many steps (a test run).")
+@click.option("--quiet", "-q", is_flag=True, help="No summary or progress bar (errors still print).")
+@friendly
+def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
+    """Simulate SCENE (a TOML file; default: the built-in dam break) and write HDF5.
+
+    Exit status: 0 done, 2 bad input, 3 unstable (the output keeps every frame
+    and the failing state), 4 output error, 130 interrupted (resume with --resume).
+    """
+    from .output import Writer, check_output_path
+    from .scene import load_scene
+    from .simulation import Simulation
+
+    sc = load_scene(scene, list(overrides))
+    if resume and out and out != resume:
+        raise InputError("--resume and --out name different files; --resume continues the file it names")
+    if max_steps is not None and max_steps < 0:
+        raise InputError("--max-steps must be 0 or more")
+    path = resume or out or sc["output.path"]
+    if not resume:
+        check_output_path(path, overwrite)
+    set_threads(threads)
+    sim = Simulation(sc)
+    info = sim.summary()
+    if not quiet:
+        click.echo(summary_text(sim, info, path), err=True)
+    writer = Writer.resume(path, sim) if resume else Writer.create(path, sim, overwrite)
+    if resume and not quiet:
+        click.echo(f"resume     from t = {sim.time:.6g} s, step {sim.steps}, frame {sim.frames}", err=True)
+    old = signal.signal(signal.SIGTERM, _sigterm)
+    prog = Progress(sim, quiet)
+    t0 = time.perf_counter()
+    steps0 = sim.steps
+    try:
+        sim.run(writer, progress=prog, max_steps=max_steps)
+    except UnstableError as e:
+        prog.close()
+        writer.close("unstable", str(e), sim)
+        click.echo(f"sphsim: UNSTABLE: {e}\nsphsim: the output {path} keeps every frame written so "
+                   f"far and the failing state as its last frame.", err=True)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        prog.close()
+        writer.close("interrupted", f"interrupted at step {sim.steps}", sim)
+        click.echo(f"sphsim: interrupted at t = {sim.time:.6g} s (step {sim.steps}); {path} keeps "
+                   f"{sim.frames} frames; continue with: sphsim run {scene or ''} --resume {path}",
+                   err=True)
+        sys.exit(130)
+    except OutputError:
+        prog.close()
+        writer.close()
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    prog.close()
+    done = sim.time >= sc["time.duration"] * (1 - 1e-12)
+    writer.close("complete" if done else "interrupted",
+                 "" if done else f"stopped by --max-steps at step {sim.steps}", sim)
+    wall = time.perf_counter() - t0
+    if not quiet:
+        steps = sim.steps - steps0
+        ms = 1000 * sim.wall_steps / max(steps, 1)
+        click.echo(f"done       {steps} steps to t = {sim.time:.4g} s in {wall:.1f} s wall "
+                   f"({ms:.2f} ms/step, {sim.frames} frames) -> {path}", err=True)
+        pt = sim.phase_times()
+        tot = sum(pt.values()) or 1.0
+        click.echo("phases     " + ", ".join(f"{k} {100 * v / tot:.0f}%" for k, v in pt.items() if v > 0),
+                   err=True)
+
+
+@cli.command()
+@click.argument("scene", required=False, type=click.Path())
+@click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE", help="Override a parameter.")
+@friendly
+def check(scene, overrides):
+    """Validate SCENE and print its start-up summary, without running it."""
+    from .scene import load_scene
+    from .simulation import Simulation
+
+    sc = load_scene(scene, list(overrides))
+    sim = Simulation(sc)
+    click.echo(summary_text(sim, sim.summary(), sc["output.path"]))
+    click.echo("ok: the scene is valid")
+
+
+@cli.command()
+@click.option("--markdown", is_flag=True, help="Print the reference page (docs/parameters.md).")
+def params(markdown):
+    """List every scene parameter: name, unit, default, range, meaning."""
+    from .params import PARAMS, reference_markdown
+
+    if markdown:
+        click.echo(reference_markdown())
+        return
+    for p in PARAMS:
+        click.echo(f"{p.name:28s} {p.unit:9s} default {p.default_text():10s} {p.range_text():24s} {p.meaning}")
+
+
+def main():
+    try:
+        cli(standalone_mode=True)
+    except KeyboardInterrupt:
+        click.echo("sphsim: interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

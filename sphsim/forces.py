@@ -1,0 +1,199 @@
+"""Pressure (equation of state), pressure force, viscosity force, external force.
+
+Accelerations (force per unit mass, m/s^2), after the paper (Mueller 2003):
+- pressure, eq. 13 with eq. 6:  a_i = -sum_j m (p_i + p_j) / (2 rho_i rho_j) grad W_ij
+  (symmetric in i, j, so internal forces conserve momentum exactly)
+- viscosity 'mueller', eq. 18:  a_i = eps sum_j m (v_j - v_i) / (rho_i rho_j) lap W_ij
+- viscosity 'morris' (Morris et al. 1997, with mu = rho nu):
+  a_i = sum_j m nu (rho_i + rho_j) / (rho_i rho_j) (r_ij . grad_i W_ij) / (r_ij^2 + 0.01 h^2) v_ij
+- gravity, added in the external pass, which also returns max |a|^2 and max |v|^2
+  for the time-step limits.
+Wall ghosts (neighbour entries with S != 0) are j mirrored across the walls in
+S, with j's density and pressure and a mirrored velocity (free slip: the normal
+components reversed; no slip: the whole velocity reversed).
+Two particles at the same place (r = 0) push apart along +-x (by index order),
+so they never give NaN and the pair force stays antisymmetric.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from . import layout as L
+from .jit import jit, pjit
+from .kernels import g_spiky, g_spiky_paper, lap_visc
+
+
+def build_eos_pass(ch: L.Choices):
+    TAIT = ch.eos == L.EOS_TAIT
+    CLAMP = ch.clamp
+
+    @pjit
+    def eos_pass(rho, n, prm, prs):
+        rho0 = prm[L.RHO0]
+        for i in prange(n):
+            if TAIT:
+                p = prm[L.B] * ((rho[i] / rho0) ** prm[L.GAMMA] - 1)
+            else:
+                p = prm[L.K] * (rho[i] - rho0)
+            if CLAMP:
+                p = max(p, p * 0)
+            prs[i] = p
+
+    return eos_pass
+
+
+def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool):
+    """A pass over the neighbour list computing the pressure and/or viscosity
+    acceleration; writes (or adds to, if accumulate) acc."""
+    DIM = ch.dim
+    P0, P1, P2 = ch.periodic
+    MIRROR = ch.mirror
+    NOSLIP = ch.noslip
+    PRESSURE = pressure
+    MUELLER = viscosity and ch.visc == L.VISC_MUELLER
+    MORRIS = viscosity and ch.visc == L.VISC_MORRIS
+    PAPERGRAD = ch.gradient_kernel == 1
+    JMASK = L.JMASK
+    JBITS = L.JBITS
+
+    @jit
+    def grad(r, prm):
+        if PAPERGRAD:
+            return g_spiky_paper(r, prm[L.H], prm[L.CG])
+        return g_spiky(r, prm[L.H], prm[L.CG])
+
+    @pjit
+    def force_pass(pos, vel, rho, prs, n, nbr, nn, prm, acc):
+        h = prm[L.H]
+        m = prm[L.MASS]
+        eps = prm[L.EPS]
+        nu = prm[L.NU]
+        eta2 = prm[L.ETA2]
+        tiny2 = (h * 1e-6) ** 2
+        lx = prm[L.DHI] - prm[L.DLO]
+        ly = prm[L.DHI + 1] - prm[L.DLO + 1]
+        lz = prm[L.DHI + 2] - prm[L.DLO + 2]
+        for i in prange(n):
+            xi = pos[0, i]
+            yi = pos[1, i]
+            zi = pos[2, i] if DIM == 3 else xi * 0
+            vxi = vel[0, i]
+            vyi = vel[1, i]
+            vzi = vel[2, i] if DIM == 3 else xi * 0
+            rhoi = rho[i]
+            pi = prs[i]
+            wx = xi * 0
+            wy = xi * 0
+            wz = xi * 0
+            if MIRROR:  # the same nearest-wall choice as the density pass
+                if not P0:
+                    wx = prm[L.DLO] if xi - prm[L.DLO] < h else prm[L.DHI]
+                if not P1:
+                    wy = prm[L.DLO + 1] if yi - prm[L.DLO + 1] < h else prm[L.DHI + 1]
+                if DIM == 3 and not P2:
+                    wz = prm[L.DLO + 2] if zi - prm[L.DLO + 2] < h else prm[L.DHI + 2]
+            ax = xi * 0
+            ay = xi * 0
+            az = xi * 0
+            for k in range(nn[i]):
+                e = nbr[i, k]
+                j = e & JMASK
+                xj = pos[0, j]
+                yj = pos[1, j]
+                zj = pos[2, j] if DIM == 3 else xi * 0
+                vxj = vel[0, j]
+                vyj = vel[1, j]
+                vzj = vel[2, j] if DIM == 3 else xi * 0
+                if MIRROR:
+                    S = e >> JBITS
+                    if S != 0:
+                        if S & 1:
+                            xj = 2 * wx - xj
+                            vxj = -vxj
+                        if S & 2:
+                            yj = 2 * wy - yj
+                            vyj = -vyj
+                        if DIM == 3 and S & 4:
+                            zj = 2 * wz - zj
+                            vzj = -vzj
+                        if NOSLIP:
+                            vxj = -vel[0, j]
+                            vyj = -vel[1, j]
+                            if DIM == 3:
+                                vzj = -vel[2, j]
+                dx = xi - xj
+                dy = yi - yj
+                dz = zi - zj
+                if P0:
+                    dx -= lx * np.round(dx / lx)
+                if P1:
+                    dy -= ly * np.round(dy / ly)
+                if DIM == 3 and P2:
+                    dz -= lz * np.round(dz / lz)
+                r2 = dx * dx + dy * dy + dz * dz
+                rhoj = rho[j]
+                inv = 1 / (rhoi * rhoj)
+                if r2 > tiny2:
+                    r = np.sqrt(r2)
+                else:  # coincident: unit separation along x, sign by index
+                    r = r2 * 0
+                    dx = h * 1e-6 if i > j else -h * 1e-6
+                    dy = dx * 0
+                    dz = dx * 0
+                    r = abs(dx)
+                if PRESSURE:
+                    f = m * (pi + prs[j]) * 0.5 * inv * grad(r, prm) / r
+                    ax += f * dx
+                    ay += f * dy
+                    az += f * dz
+                if MUELLER:
+                    f = eps * m * inv * lap_visc(r, h, prm[L.CL])
+                    ax += f * (vxj - vxi)
+                    ay += f * (vyj - vyi)
+                    az += f * (vzj - vzi)
+                if MORRIS:
+                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm) * r / (r2 + eta2)
+                    ax -= f * (vxi - vxj)
+                    ay -= f * (vyi - vyj)
+                    az -= f * (vzi - vzj)
+            if accumulate:
+                acc[0, i] += ax
+                acc[1, i] += ay
+                if DIM == 3:
+                    acc[2, i] += az
+            else:
+                acc[0, i] = ax
+                acc[1, i] = ay
+                if DIM == 3:
+                    acc[2, i] = az
+
+    return force_pass
+
+
+@pjit
+def external_pass(acc, vel, n, prm):
+    """Add gravity; return (max |a|^2, max |v|^2) for the time-step limits."""
+    dim = acc.shape[0]
+    amax = acc[0, 0] * 0
+    vmax = acc[0, 0] * 0
+    for i in prange(n):
+        a2 = acc[0, 0] * 0
+        v2 = acc[0, 0] * 0
+        for a in range(dim):
+            ai = acc[a, i] + prm[L.G + a]
+            acc[a, i] = ai
+            a2 += ai * ai
+            v2 += vel[a, i] * vel[a, i]
+        amax = max(amax, a2)
+        vmax = max(vmax, v2)
+    return amax, vmax
+
+
+@pjit
+def zero_pass(acc, n):
+    dim = acc.shape[0]
+    for i in prange(n):
+        for a in range(dim):
+            acc[a, i] = 0

@@ -1,0 +1,96 @@
+"""Smoothing kernels (after Mueller et al. 2003) as small pure functions.
+
+All kernels have compact support radius h (Mueller's convention: h is the
+neighbour radius, not half of it). Each is a scalar function of r^2 or r and
+of a constant C that depends on h and the dimension (`constants`). They run
+both jitted (inside the passes) and from plain Python (tests, docs).
+
+Constants: ../shared/reference/mueller2003_kernel_constants.csv.
+- poly6      W = C (h^2 - r^2)^3,          C = 315/(64 pi h^9) (3D), 4/(pi h^8) (2D)
+- paper16    W = C (h^1.6 - r^1.6)^4,      C = 315/(64 pi h^9): the paper's eq. 10 as printed;
+             it is not normalised (its integral is not 1, see `paper16_integral`), the
+             2D variant uses the 2D poly6 constant.
+- spiky      grad W = -G(r) r_vec / r,     G = C (h - r)^2, C = 45/(pi h^6) (3D), 30/(pi h^5) (2D)
+- spiky_paper G = C (h - r)^3: the paper's eq. 15 as printed (not the derivative of a kernel).
+- viscosity  lap W = C (h - r),            C = 45/(pi h^6) (3D); 2D: 20/(pi h^5), the 3D shape
+             with the 2D kernel normalisation (the exact 2D Laplacian is not linear).
+"""
+
+import math
+
+from .jit import jit
+
+DENSITY_KERNELS = ("poly6", "paper16")
+GRADIENT_KERNELS = ("spiky", "spiky_paper")
+
+
+def constants(dim: int, h: float) -> dict:
+    """Kernel constants for support radius h [m] in `dim` dimensions."""
+    pi = math.pi
+    if dim == 3:
+        return dict(poly6=315.0 / (64.0 * pi * h**9), spiky=45.0 / (pi * h**6),
+                    spiky_paper=45.0 / (pi * h**6), visc=45.0 / (pi * h**6))
+    if dim == 2:
+        return dict(poly6=4.0 / (pi * h**8), spiky=30.0 / (pi * h**5),
+                    spiky_paper=30.0 / (pi * h**5), visc=20.0 / (pi * h**5))
+    raise ValueError(f"dim must be 2 or 3, got {dim}")
+
+
+@jit
+def w_poly6(r2, h2, c):
+    d = h2 - r2
+    return c * d * d * d
+
+
+@jit
+def w_paper16(r2, h16, c):
+    # (h^1.6 - r^1.6)^4 with r^1.6 = (r^2)^0.8
+    d = h16 - r2 ** 0.8
+    d2 = d * d
+    return c * d2 * d2
+
+
+@jit
+def g_spiky(r, h, c):
+    """|grad W| of the spiky kernel; grad W = -g_spiky * r_vec / r."""
+    d = h - r
+    return c * d * d
+
+
+@jit
+def g_spiky_paper(r, h, c):
+    d = h - r
+    return c * d * d * d
+
+
+@jit
+def lap_visc(r, h, c):
+    return c * (h - r)
+
+
+def paper16_integral(dim: int, h: float, n: int = 20000) -> float:
+    """Integral of the paper's eq. 10 kernel over its support (1 would be normalised)."""
+    c = constants(dim, h)["poly6"]
+    total = 0.0
+    dr = h / n
+    for k in range(n):
+        r = (k + 0.5) * dr
+        shell = 4 * math.pi * r * r if dim == 3 else 2 * math.pi * r
+        total += w_paper16.py_func(r * r, h**1.6, c) * shell * dr
+    return total
+
+
+def lattice_sum(dim: int, spacing: float, h: float, kernel: str = "poly6") -> float:
+    """sum_j W(|x_j|) over a square/cubic lattice of the given spacing, itself
+    included: the density of a resting lattice of unit-mass particles [1/m^dim]."""
+    import numpy as np
+
+    c = constants(dim, h)["poly6"]
+    m = int(math.ceil(h / spacing))
+    r = np.arange(-m, m + 1) * spacing
+    g = np.meshgrid(*([r] * dim), indexing="ij")
+    r2 = sum(x * x for x in g).ravel()
+    r2 = r2[r2 < h * h]
+    if kernel == "paper16":
+        return float(np.sum(c * (h**1.6 - r2**0.8) ** 4))
+    return float(np.sum(c * (h * h - r2) ** 3))

@@ -1,0 +1,98 @@
+"""Compile-time choices and the run-time parameter vector shared by the passes.
+
+`Choices` holds what a scene fixes when the step is compiled (dimension,
+kernels, equation of state, viscosity model, wall model, periodic axes,
+obstacles). Each pass is built by a factory from a Choices, so no pass
+branches on options per particle and a term the scene does not use is not
+compiled in. Numeric constants (h, mass, stiffness, ...) travel at run time in
+the small array `prm` (indices below), so scenes that differ only in numbers
+share compiled (and cached) code.
+
+Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
+bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import kernels
+from .scene import Scene
+
+# indices into prm
+H, H2, H16, MASS, CW, CG, CL, RHO0, K, B, GAMMA, EPS, NU, ETA2 = range(14)
+DLO = 14  # 14, 15, 16: domain low corner
+DHI = 17  # 17, 18, 19: domain high corner
+G = 20  # 20, 21, 22: gravity
+REST, DELTA, VMAX2, RHOMAX, W0 = 23, 24, 25, 26, 27
+NPRM = 28
+
+JBITS = 28
+JMASK = (1 << JBITS) - 1
+MAX_PARTICLES = 1 << JBITS
+
+EOS_LINEAR, EOS_TAIT = 0, 1
+VISC_NONE, VISC_MUELLER, VISC_MORRIS = 0, 1, 2
+
+
+class Choices(NamedTuple):
+    dim: int
+    density_kernel: int  # index into kernels.DENSITY_KERNELS
+    gradient_kernel: int  # index into kernels.GRADIENT_KERNELS
+    eos: int
+    clamp: bool
+    visc: int
+    mirror: bool  # ghost particles across walls
+    noslip: bool
+    periodic: tuple  # 3 bools (padded)
+    obstacles: bool
+
+
+def choices_from_scene(sc: Scene) -> Choices:
+    dim = sc.dim
+    per = tuple(sc["domain.periodic"]) + (False,) * (3 - dim)
+    return Choices(
+        dim=dim,
+        density_kernel=kernels.DENSITY_KERNELS.index(sc["kernel.density"]),
+        gradient_kernel=kernels.GRADIENT_KERNELS.index(sc["kernel.gradient"]),
+        eos=(EOS_LINEAR, EOS_TAIT)[("linear", "tait").index(sc["eos.model"])],
+        clamp=bool(sc["eos.clamp_negative"]),
+        visc=("none", "mueller", "morris").index(sc["viscosity.model"]),
+        mirror=sc["domain.walls"] == "mirror" and not all(per[:dim]),
+        noslip=sc["domain.slip"] == "no",
+        periodic=per,
+        obstacles=bool(sc.obstacles),
+    )
+
+
+def param_vector(sc: Scene, dtype) -> np.ndarray:
+    dim, h = sc.dim, sc["fluid.h"]
+    c = kernels.constants(dim, h)
+    prm = np.zeros(NPRM, dtype=np.float64)
+    prm[H], prm[H2], prm[H16] = h, h * h, h**1.6
+    prm[MASS] = sc["fluid.mass"]
+    prm[CW] = c["poly6"]
+    prm[CG] = c[sc["kernel.gradient"]]
+    prm[CL] = c["visc"]
+    prm[RHO0] = sc["fluid.rest_density"]
+    cs = sc["eos.sound_speed"]
+    prm[K] = sc["eos.k"] if sc["eos.k"] is not None else cs * cs
+    prm[GAMMA] = sc["eos.gamma"]
+    prm[B] = prm[RHO0] * cs * cs / prm[GAMMA]
+    prm[EPS] = sc["viscosity.epsilon"]
+    prm[NU] = sc["viscosity.nu"]
+    prm[ETA2] = 0.01 * h * h
+    prm[DLO:DLO + dim] = sc["domain.lo"]
+    prm[DHI:DHI + dim] = sc["domain.hi"]
+    prm[G:G + dim] = sc["gravity.g"]
+    prm[REST] = sc["domain.restitution"]
+    prm[DELTA] = 1e-3 * sc["fluid.spacing"]
+    prm[VMAX2] = (sc["watch.max_speed"] * cs) ** 2
+    prm[RHOMAX] = sc["watch.max_density_ratio"] * prm[RHO0]
+    if sc["kernel.density"] == "poly6":
+        prm[W0] = kernels.w_poly6.py_func(0.0, prm[H2], prm[CW])
+    else:
+        prm[W0] = kernels.w_paper16.py_func(0.0, prm[H16], prm[CW])
+    return prm.astype(dtype)

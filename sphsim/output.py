@@ -1,0 +1,314 @@
+"""HDF5 writer (format: docs/output-format.md) with SWMR, checkpoints and XDMF.
+
+Every object is created before the run starts; then the file switches to SWMR
+mode and only datasets grow, each frame flushed, so a reader can follow the
+run and a killed run leaves every frame written so far readable.
+
+After each frame the exact solver state (in solver precision) goes to one of
+two checkpoint slots, and then `/checkpoint/current` names that slot, so a
+kill at any moment leaves one whole checkpoint for `--resume`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from . import __version__
+from .errors import InputError, OutputError
+
+STATUS_BYTES = 1024
+FORMAT_VERSION = 1
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def run_info() -> dict:
+    import numba
+
+    return dict(sphsim_version=__version__, numba_version=numba.__version__,
+                numpy_version=np.__version__, h5py_version=h5py.__version__,
+                python_version=platform.python_version(), cpu=cpu_name(),
+                threads=int(numba.get_num_threads()))
+
+
+def check_output_path(path: str | os.PathLike, overwrite: bool) -> Path:
+    """Fail early (before any work) on an output path that cannot be used."""
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(f"output {p}: the folder {folder} does not exist; create it or give "
+                         "another --out path")
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"output {p}: the folder {folder} is not writable; give another --out path")
+    if p.is_dir():
+        raise InputError(f"output {p}: is a folder; give a file name such as {p / 'out.h5'}")
+    if p.exists() and not overwrite:
+        raise InputError(f"output {p} already exists; pass --overwrite to replace it, --resume "
+                         f"{p} to continue it, or give another --out path")
+    return p
+
+
+def _fields_shape(name: str, dim: int):
+    return (0, dim) if name in ("position", "velocity") else (0,)
+
+
+class Writer:
+    """Writes one run. Use `create` for a new file or `resume` to continue one."""
+
+    def __init__(self, f: h5py.File, path: Path, fields: list[str], precision: str):
+        self.f, self.path, self.fields = f, path, fields
+        self.out_dtype = np.dtype(precision)
+
+    # -- opening ------------------------------------------------------------
+    @classmethod
+    def create(cls, path, sim, overwrite: bool = False) -> "Writer":
+        sc = sim.scene
+        p = check_output_path(path, overwrite)
+        tmp = p.with_name(p.name + ".partial")
+        try:
+            f = h5py.File(tmp, "w", libver="latest")
+        except OSError as e:
+            raise InputError(f"output {p}: cannot be created ({e})") from None
+        dim = sim.dim
+        comp = sc["output.compression"]
+        ckw = {} if comp == "none" else ({"compression": "gzip", "compression_opts": sc["output.level"]}
+                                         if comp == "gzip" else {"compression": "lzf"})
+        chunk_rows = int(min(max(sim.n, 256), 65536))
+        attrs = dict(format="sphsim", format_version=FORMAT_VERSION, dim=dim,
+                     precision=sc["output.precision"], sim_precision=sc["scene.precision"],
+                     particle_radius=sc["fluid.particle_radius"], spacing=sc["fluid.spacing"],
+                     smoothing_length=sc["fluid.h"], mass=sc["fluid.mass"],
+                     rest_density=sc["fluid.rest_density"],
+                     created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                     **run_info())
+        f.attrs.update(attrs)
+        f.create_dataset("scene", data=sc.text)
+        f.create_dataset("parameters", data=json.dumps(sc.resolved(), sort_keys=True))
+        f.create_dataset("status", data=np.bytes_(b" " * STATUS_BYTES), dtype=f"S{STATUS_BYTES}")
+        f.create_dataset("domain/lo", data=np.asarray(sc["domain.lo"], float))
+        f.create_dataset("domain/hi", data=np.asarray(sc["domain.hi"], float))
+        f.create_dataset("obstacles", data=np.array([[o["lo"], o["hi"]] for o in sc.obstacles],
+                                                    float).reshape(-1, 2, dim))
+        for name, dt in (("time", "f8"), ("step", "i8"), ("wall", "f8"), ("offset", "i8"),
+                         ("count", "i8")):
+            f.create_dataset(f"frames/{name}", shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
+        for name in sc["output.fields"]:
+            shape = _fields_shape(name, dim)
+            dt = np.int64 if name == "id" else np.dtype(sc["output.precision"])
+            f.create_dataset(f"particles/{name}", shape=shape, maxshape=(None,) + shape[1:], dtype=dt,
+                             chunks=(chunk_rows,) + shape[1:], shuffle=comp != "none", **ckw)
+        sdt = sim.dtype
+        for slot in (0, 1):
+            g = f.create_group(f"checkpoint/slot{slot}")
+            g.create_dataset("pos", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
+            g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
+            g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
+            g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
+        f.create_dataset("checkpoint/current", data=np.int64(-1))
+        w = cls(f, p, list(sc["output.fields"]), sc["output.precision"])
+        w._tmp = tmp
+        f.swmr_mode = True
+        w.set_status("running", "")
+        # the file gets its real name once it is a valid sphsim file
+        os.replace(tmp, p)
+        write_xdmf(p, dim, sc["output.fields"], sc["output.precision"], [], [], [])
+        return w
+
+    @classmethod
+    def resume(cls, path, sim) -> "Writer":
+        """Open `path` to continue the run; sets `sim` to its last checkpoint."""
+        from .reader import open_run  # the read side checks the file first
+
+        p = Path(path)
+        with open_run(p) as run:
+            if run.dim != sim.dim:
+                raise InputError(f"--resume {p}: the file is a {run.dim}D run but the scene is "
+                                 f"{sim.dim}D; give the scene the file was made from")
+        try:
+            f = h5py.File(p, "r+", libver="latest")
+        except OSError as e:
+            raise InputError(f"--resume {p}: cannot open it for writing ({e})") from None
+        try:
+            cur = int(f["checkpoint/current"][()])
+            if cur < 0:
+                raise InputError(f"--resume {p}: the file holds no checkpoint yet (the run was "
+                                 "stopped before its first frame); start it again")
+            g = f[f"checkpoint/slot{cur}"]
+            st = dict(pos=g["pos"][...], vel=g["vel"][...], ids=g["ids"][...], meta=g["meta"][...])
+            if st["pos"].dtype != sim.dtype:
+                raise InputError(f"--resume {p}: the run used {st['pos'].dtype} but the scene asks "
+                                 f"for {sim.dtype}; give the same scene")
+            if len(st["meta"]) != 6 + 2 * len(sim.emitters):
+                raise InputError(f"--resume {p}: the scene does not match the file (emitters "
+                                 "differ); give the scene the file was made from")
+            sim.set_state(st)
+            # frames written after the checkpoint are dropped: they will be written again
+            frames = sim.frames
+            fr = f["frames"]
+            rows = int(fr["offset"][frames - 1] + fr["count"][frames - 1]) if frames else 0
+            for name in ("time", "step", "wall", "offset", "count"):
+                fr[name].resize((frames,))
+            fields = list(f["particles"].keys())
+            for name in fields:
+                ds = f[f"particles/{name}"]
+                ds.resize((rows,) + ds.shape[1:])
+            prec = f.attrs["precision"]
+        except (KeyError, OSError, ValueError) as e:
+            f.close()
+            raise InputError(f"--resume {p}: the file is damaged or incomplete ({e}); it was left "
+                             "as it was") from None
+        except InputError:
+            f.close()
+            raise
+        w = cls(f, p, [x for x in ("position", "velocity", "density", "pressure", "id") if x in fields],
+                prec)
+        w._resumed_wall = float(fr["wall"][frames - 1]) if frames else 0.0
+        f.swmr_mode = True
+        w.set_status("running", "resumed")
+        return w
+
+    _resumed_wall = 0.0
+    _wall0 = None
+
+    # -- writing ------------------------------------------------------------
+    def write_frame(self, sim, failed: bool = False) -> None:
+        import time as _time
+
+        if self._wall0 is None:
+            self._wall0 = _time.perf_counter() - self._resumed_wall
+        try:
+            f = self.f
+            n = sim.n
+            fr = f["frames"]
+            k = fr["time"].shape[0]
+            off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
+            for name in self.fields:
+                ds = f[f"particles/{name}"]
+                data = sim.field(name)
+                ds.resize((off + n,) + ds.shape[1:])
+                ds[off:off + n] = data.astype(ds.dtype, copy=False)
+                ds.flush()
+            for name, val in (("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
+                              ("offset", off), ("count", n), ("time", sim.time)):
+                ds = fr[name]
+                ds.resize((k + 1,))
+                ds[k] = val
+                ds.flush()
+            if failed:
+                self.set_status("unstable", sim.unstable["message"], step=sim.steps, time=sim.time,
+                                failed_frame=k)
+            else:
+                self._checkpoint(sim)
+        except (OSError, ValueError) as e:
+            raise OutputError(f"writing {self.path} failed at frame {sim.frames} ({e}); the frames "
+                              "before it are kept and readable") from None
+
+    def _checkpoint(self, sim) -> None:
+        f = self.f
+        cur = int(f["checkpoint/current"][()])
+        slot = 1 if cur == 0 else 0
+        g = f[f"checkpoint/slot{slot}"]
+        st = sim.get_state()
+        for name in ("pos", "vel", "ids", "meta"):
+            ds = g[name]
+            data = st[name]
+            ds.resize(data.shape)
+            ds[...] = data
+            ds.flush()
+        cd = f["checkpoint/current"]
+        cd[()] = slot
+        cd.flush()
+
+    def set_status(self, state: str, message: str, step: int = -1, time: float = -1.0,
+                   failed_frame: int = -1) -> None:
+        st = dict(state=state, message=message, step=int(step), time=float(time),
+                  failed_frame=int(failed_frame))
+        raw = json.dumps(st).encode()
+        if len(raw) > STATUS_BYTES:
+            st["message"] = message[: STATUS_BYTES // 2] + " ..."
+            raw = json.dumps(st).encode()[:STATUS_BYTES]
+        ds = self.f["status"]
+        ds[()] = np.bytes_(raw.ljust(STATUS_BYTES))
+        ds.flush()
+
+    def close(self, state: str | None = None, message: str = "", sim=None) -> None:
+        if self.f is None:
+            return
+        try:
+            if state is not None:
+                self.set_status(state, message, step=sim.steps if sim else -1,
+                                time=sim.time if sim else -1.0,
+                                failed_frame=self._failed_frame())
+            fr = self.f["frames"]
+            k = fr["time"].shape[0]
+            times = fr["time"][...]
+            offs = fr["offset"][...]
+            counts = fr["count"][...]
+            dim = int(self.f.attrs["dim"])
+            self.f.close()
+            write_xdmf(self.path, dim, self.fields, str(self.out_dtype), times[:k], offs[:k],
+                       counts[:k])
+        except (OSError, ValueError):
+            try:
+                self.f.close()
+            except Exception:  # noqa: BLE001 - closing a broken file must not hide the first error
+                pass
+        self.f = None
+
+    def _failed_frame(self) -> int:
+        try:
+            return int(json.loads(self.f["status"][()].decode().strip())["failed_frame"])
+        except (ValueError, KeyError):
+            return -1
+
+
+def write_xdmf(path: Path, dim: int, fields, precision: str, times, offsets, counts) -> None:
+    """An XDMF sidecar (out.xmf) so ParaView opens the particles as a time series."""
+    prec = np.dtype(precision).itemsize
+    name = path.name
+    total = int(offsets[-1] + counts[-1]) if len(times) else 0
+    grids = []
+    for t, off, cnt in zip(times, offsets, counts):
+        def hs(ds, comps):
+            if comps == 1:
+                start, stride, cnt_, full = f"{off}", "1", f"{cnt}", f"{total}"
+            else:
+                start, stride, cnt_, full = f"{off} 0", "1 1", f"{cnt} {comps}", f"{total} {comps}"
+            return (f'<DataItem ItemType="HyperSlab" Dimensions="{cnt_}">'
+                    f'<DataItem Dimensions="3 {len(start.split())}" Format="XML">{start} {stride} '
+                    f'{cnt_}</DataItem><DataItem Dimensions="{full}" NumberType="Float" '
+                    f'Precision="{prec}" Format="HDF">{name}:/particles/{ds}</DataItem></DataItem>')
+        geo = "XY" if dim == 2 else "XYZ"
+        attrs = ""
+        for fld in fields:
+            if fld in ("position", "id"):
+                continue
+            kind = "Vector" if fld == "velocity" else "Scalar"
+            comps = dim if fld == "velocity" else 1
+            attrs += (f'<Attribute Name="{fld}" AttributeType="{kind}" Center="Node">'
+                      f'{hs(fld, comps)}</Attribute>')
+        grids.append(f'<Grid Name="frame" GridType="Uniform"><Time Value="{t:.9g}"/>'
+                     f'<Topology TopologyType="Polyvertex" NumberOfElements="{cnt}"/>'
+                     f'<Geometry GeometryType="{geo}">{hs("position", dim)}</Geometry>{attrs}</Grid>')
+    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>'
+            '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+            + "\n".join(grids) + "\n</Grid></Domain></Xdmf>\n")
+    try:
+        path.with_suffix(".xmf").write_text(text)
+    except OSError:
+        pass  # the sidecar is a convenience; the HDF5 file is the record

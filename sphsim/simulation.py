@@ -1,0 +1,232 @@
+"""The step loop: scene -> particles -> steps -> frames (to a writer).
+
+`Simulation(scene)` sets up the particles and the compiled step; `run()`
+advances to the scene's duration, hands frames to a writer (output.Writer) at
+every output interval, and stops loudly if the stability watch fires.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import layout as L
+from .errors import UnstableError
+from .integrator import WATCH_CAUSES
+from .particles import Emitter, initial_particles, lattice_neighbours
+from .scene import Scene
+from .step import PHASES, Stepper
+
+
+@dataclass
+class DtLimits:
+    sound: float  # s, cfl * (h/2) / (c + |v|max)
+    force: float  # s, cfl * sqrt((h/2) / |a|max)
+    viscosity: float  # s, cfl * (h/2)^2 / nu (inf without viscosity)
+
+    def smallest(self) -> float:
+        return min(self.sound, self.force, self.viscosity)
+
+
+class Simulation:
+    def __init__(self, scene: Scene):
+        self.scene = sc = scene
+        self.dim = sc.dim
+        self.dtype = np.dtype(sc["scene.precision"])
+        self.choices = L.choices_from_scene(sc)
+        self.prm = L.param_vector(sc, self.dtype)
+        self.h = sc["fluid.h"]
+        self.c = sc["eos.sound_speed"]
+        self.cfl = sc["time.cfl"]
+        nu = sc["viscosity.nu"] if sc["viscosity.model"] == "morris" else (
+            sc["viscosity.epsilon"] / sc["fluid.rest_density"])
+        self.nu_est = nu
+        pos, vel = initial_particles(sc)
+        self.emitters = [Emitter(e, sc["fluid.spacing"]) for e in sc.emitters]
+        cap = pos.shape[1] + sum(e.capacity(sc["time.duration"]) for e in self.emitters)
+        lat = lattice_neighbours(self.dim, sc["fluid.h_ratio"])
+        self.lattice_neighbours = lat
+        obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
+        self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
+                               int(1.5 * lat) + 8, obst)
+        self.next_id = pos.shape[1]
+        self.time = 0.0
+        self.steps = 0
+        self.frames = 0  # frames written
+        self.next_frame = 0.0  # scene time of the next frame
+        self.last_dt = 0.0
+        self.wall_steps = 0.0  # s spent in steps
+        self.wall_output = 0.0  # s spent writing
+        self.unstable: dict | None = None
+
+    # -- views of the current state (first n particles) ---------------------
+    @property
+    def n(self) -> int:
+        return self.stepper.n
+
+    def field(self, name: str) -> np.ndarray:
+        s, n = self.stepper, self.stepper.n
+        return {"position": lambda: s.pos[:, :n].T, "velocity": lambda: s.vel[:, :n].T,
+                "density": lambda: s.rho[:n], "pressure": lambda: s.prs[:n],
+                "id": lambda: s.ids[:n]}[name]()
+
+    # -- time step ----------------------------------------------------------
+    def dt_limits(self, amax2: float, vmax2: float) -> DtLimits:
+        hh = 0.5 * self.h
+        sound = self.cfl * hh / (self.c + math.sqrt(vmax2))
+        force = self.cfl * math.sqrt(hh / math.sqrt(amax2)) if amax2 > 0 else math.inf
+        visc = self.cfl * hh * hh / self.nu_est if self.nu_est > 0 else math.inf
+        return DtLimits(sound, force, visc)
+
+    def _dt_rule(self, amax2: float, vmax2: float) -> float:
+        sc = self.scene
+        if sc["time.dt"] > 0:
+            return sc["time.dt"]
+        lim = self.dt_limits(amax2, vmax2).smallest()
+        if lim < sc["time.dt_min"]:
+            self._collapse = lim
+            lim = sc["time.dt_min"]
+        dt = min(lim, sc["time.dt_max"])
+        to_frame = self.next_frame - self.time
+        if 0 < to_frame < dt:  # land on the frame time
+            dt = to_frame
+        return dt
+
+    # -- start-up -----------------------------------------------------------
+    def summary(self) -> dict:
+        """Counts, lattice neighbours, initial density and dt limits, before step 0."""
+        s = self.stepper
+        s.neighbour_pass()
+        n = s.n
+        rho0 = self.scene["fluid.rest_density"]
+        ratio = s.rho[:n] / rho0 if n else np.zeros(1)
+        g = np.linalg.norm(self.scene["gravity.g"])
+        v0 = float(np.sqrt((s.vel[:, :n] ** 2).sum(0).max())) if n else 0.0
+        lim = self.dt_limits(g * g, v0 * v0)
+        fixed = self.scene["time.dt"]
+        frames = int(math.floor(self.scene["time.duration"] / self.scene["output.interval"] + 1e-9)) + 1
+        fields = self.scene["output.fields"]
+        per_particle = sum({"position": self.dim, "velocity": self.dim, "density": 1,
+                            "pressure": 1}.get(f, 0) for f in fields)
+        per_particle *= np.dtype(self.scene["output.precision"]).itemsize
+        per_particle += 8 * ("id" in fields)
+        n_end = s.capacity
+        interior = s.nn[:n][s.nn[:n] > 0]
+        return dict(
+            particles=n, capacity=s.capacity,
+            lattice_neighbours=self.lattice_neighbours,
+            mean_neighbours=float(interior.mean()) if interior.size else 0.0,
+            max_neighbours=int(s.nn[:n].max()) if n else 0,
+            density_ratio=(float(ratio.mean()), float(ratio.min()), float(ratio.max())) if n else (0, 0, 0),
+            dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity,
+            dt=fixed if fixed > 0 else min(lim.smallest(), self.scene["time.dt_max"]),
+            adaptive=fixed <= 0, frames=frames,
+            output_bytes=int(frames * (n + n_end) / 2 * per_particle),
+            memory_bytes=s.bytes_allocated(),
+        )
+
+    # -- running ------------------------------------------------------------
+    def emit(self) -> None:
+        for e in self.emitters:
+            for pos, vel in e.due(self.time):
+                self.next_id += self.stepper.add_particles(pos, vel, self.next_id)
+
+    def advance(self) -> float:
+        """One step (emitters first). Raises UnstableError when the watch fires."""
+        self.emit()
+        self._collapse = None
+        t0 = time.perf_counter()
+        dt, nbad = self.stepper.step(self._dt_rule)
+        self.wall_steps += time.perf_counter() - t0
+        self.time += dt
+        self.steps += 1
+        self.last_dt = dt
+        if nbad or self._collapse is not None:
+            self.unstable = self._diagnose(nbad)
+            raise UnstableError(self.unstable["message"])
+        return dt
+
+    def _diagnose(self, nbad: int) -> dict:
+        s, n = self.stepper, self.stepper.n
+        flags = s.flags[:n]
+        bad = np.flatnonzero(flags)
+        causes = {WATCH_CAUSES[c]: int(np.count_nonzero(flags == c)) for c in WATCH_CAUSES
+                  if np.any(flags == c)}
+        ids = s.ids[bad][:10].tolist()
+        speed = float(np.sqrt((s.vel[:, bad] ** 2).sum(0)).max()) if bad.size else 0.0
+        if self._collapse is not None and not bad.size:
+            causes = {f"adaptive time step collapsed to {self._collapse:.3g} s (below time.dt_min)": n}
+        cause = "; ".join(f"{k}: {v} particle(s)" for k, v in causes.items())
+        hint = ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
+                "equation of state (raise eos.sound_speed or eos.k) if the fluid compresses, a "
+                "softer one if particles are flung out, or a finer resolution (smaller fluid.spacing)")
+        lim = (f"limits: speed {self.scene['watch.max_speed']:g} x c = "
+               f"{self.scene['watch.max_speed'] * self.c:.4g} m/s, density "
+               f"{self.scene['watch.max_density_ratio']:g} x rho0")
+        msg = (f"the run went unstable at step {self.steps} (t = {self.time:.6g} s, dt = "
+               f"{self.last_dt:.3g} s): {cause} (of {n}); {lim}; max speed among them "
+               f"{speed:.4g} m/s; particle ids {ids}{' ...' if bad.size > 10 else ''}. Hint: {hint}.")
+        return dict(step=self.steps, time=self.time, causes=causes, ids=s.ids[bad].tolist(),
+                    count=int(bad.size), message=msg)
+
+    def run(self, writer=None, progress=None, max_steps: int | None = None) -> None:
+        """Step to the scene's duration, writing frames; progress(sim) is called every step."""
+        duration = self.scene["time.duration"]
+        interval = self.scene["output.interval"]
+        if self.steps == 0 and self.frames == 0:
+            self.stepper.neighbour_pass()  # density and pressure for frame 0
+            self.stepper.passes["eos"](self.stepper.rho, self.stepper.n, self.prm, self.stepper.prs)
+            self._frame(writer)
+        start = self.steps
+        while self.time < duration * (1 - 1e-12):
+            if max_steps is not None and self.steps - start >= max_steps:
+                return
+            try:
+                self.advance()
+            except UnstableError:
+                if writer is not None:
+                    self._frame(writer, failed=True)
+                raise
+            if self.time >= self.next_frame - 1e-9 * interval:
+                self._frame(writer)
+            if progress is not None:
+                progress(self)
+
+    def _frame(self, writer, failed: bool = False) -> None:
+        if not failed:
+            self.frames += 1
+            self.next_frame = self.frames * self.scene["output.interval"]
+        if writer is None:
+            return
+        t0 = time.perf_counter()
+        writer.write_frame(self, failed=failed)
+        self.wall_output += time.perf_counter() - t0
+
+    # -- exact state for checkpoints and --resume ---------------------------
+    def get_state(self) -> dict:
+        s, n = self.stepper, self.stepper.n
+        meta = [self.time, self.steps, n, self.frames, self.next_frame, self.next_id]
+        for e in self.emitters:
+            meta += e.get_state()
+        return dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
+                    meta=np.array(meta, np.float64))
+
+    def set_state(self, st: dict) -> None:
+        s = self.stepper
+        meta = st["meta"]
+        n = int(meta[2])
+        s.n = n
+        s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
+        self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
+        self.next_frame, self.next_id = float(meta[4]), int(meta[5])
+        for k, e in enumerate(self.emitters):
+            e.set_state(meta[6 + 2 * k: 8 + 2 * k])
+
+    def phase_times(self) -> dict:
+        return dict(self.stepper.phase_time, output=self.wall_output)
+
+
+__all__ = ["Simulation", "PHASES", "DtLimits"]

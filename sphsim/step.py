@@ -1,0 +1,169 @@
+"""One solver step, assembled from the passes the scene's choices compile.
+
+Phases (the paper's Figures 3-4, plus the grid): grid (bounding box, cells,
+counting sort, reorder), density (fused neighbour search + density), pressure
+(equation of state), pressure_force, viscosity_force (absent when the scene
+has no viscosity), external (gravity, time-step maxima), update (symplectic
+Euler, walls, obstacles, watch). Each phase is one jitted call; the time of
+each is taken around it, which costs two clock reads per phase per step.
+
+All arrays are allocated here, once; a step allocates nothing (the neighbour
+list grows, rarely, when a compressed state has more neighbours than it holds).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import numpy as np
+
+from . import forces, grid, integrator
+from . import layout as L
+
+PHASES = ("grid", "density", "pressure", "pressure_force", "viscosity_force", "external", "update")
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_passes(ch: L.Choices):
+    """Build (once per set of choices) the jitted passes for a scene."""
+    passes = {
+        "update": integrator.build_update_pass(ch),
+        "density": grid.build_density_pass(ch),
+        "eos": forces.build_eos_pass(ch),
+        "pressure_force": forces.build_force_pass(ch, True, False, False),
+    }
+    if ch.visc != L.VISC_NONE:
+        passes["viscosity_force"] = forces.build_force_pass(ch, False, True, True)
+    return passes
+
+
+class Stepper:
+    """Holds the particle arrays (structure of arrays, shape (dim, capacity))
+    and advances them one step at a time."""
+
+    def __init__(self, ch: L.Choices, prm: np.ndarray, pos, vel, ids, capacity: int,
+                 neighbours_hint: int, obstacles: np.ndarray):
+        dim = ch.dim
+        dt = prm.dtype
+        self.ch, self.prm, self.dtype = ch, prm, dt
+        self.capacity = cap = max(int(capacity), 1)
+        if cap > L.MAX_PARTICLES:
+            raise ValueError(f"at most {L.MAX_PARTICLES} particles are supported")
+        n = pos.shape[1]
+        self.n = n
+        self.pos = np.zeros((dim, cap), dt)
+        self.vel = np.zeros((dim, cap), dt)
+        self.pos_b = np.zeros((dim, cap), dt)
+        self.vel_b = np.zeros((dim, cap), dt)
+        self.ids = np.zeros(cap, np.int64)
+        self.ids_b = np.zeros(cap, np.int64)
+        self.pos[:, :n], self.vel[:, :n], self.ids[:n] = pos, vel, ids
+        self.acc = np.zeros((dim, cap), dt)
+        self.rho = np.zeros(cap, dt)
+        self.prs = np.zeros(cap, dt)
+        self.flags = np.zeros(cap, np.uint8)
+        self.cell = np.zeros(cap, np.int32)
+        self.perm = np.zeros(cap, np.int32)
+        self.nn = np.zeros(cap, np.int32)
+        self.nbr = np.zeros((cap, max(8, int(neighbours_hint))), np.int32)
+        self.max_cells = max(2 * cap, 1024)
+        self.cstart = np.zeros(self.max_cells + 1, np.int32)
+        self.box = np.zeros((2, 3), dt)
+        self.part = np.zeros((grid.NCHUNK, 2, 3), dt)
+        self.gi = np.zeros(4, np.int64)
+        self.gf = np.zeros(9, np.float64)
+        self.periodic = np.array(ch.periodic, np.bool_)
+        self.dlo = prm[L.DLO:L.DLO + 3].astype(np.float64)
+        self.dhi = prm[L.DHI:L.DHI + 3].astype(np.float64)
+        self.obst = np.ascontiguousarray(obstacles, dtype=dt).reshape(-1, 2, dim)
+        self.passes = compiled_passes(ch)
+        self.phase_time = dict.fromkeys(PHASES, 0.0)
+        self.kmax = 0
+        self.grows = 0
+
+    # -- phases ------------------------------------------------------------
+    def build_grid(self):
+        n = self.n
+        grid.bounding_box(self.pos, n, self.part, self.box)
+        grid.plan_grid(self.box, self.ch.dim, float(self.prm[L.H]), self.max_cells, self.periodic,
+                       self.dlo, self.dhi, self.gi, self.gf)
+        grid.assign_cells(self.pos, n, self.gi, self.gf, self.cell)
+        grid.counting_sort(self.cell, n, self.gi[3], self.cstart, self.perm)
+        grid.gather_vec(self.pos, self.perm, n, self.pos_b)
+        grid.gather_vec(self.vel, self.perm, n, self.vel_b)
+        grid.gather_int(self.ids, self.perm, n, self.ids_b)
+        self.pos, self.pos_b = self.pos_b, self.pos
+        self.vel, self.vel_b = self.vel_b, self.vel
+        self.ids, self.ids_b = self.ids_b, self.ids
+
+    def density(self):
+        dens = self.passes["density"]
+        while True:
+            kmax = dens(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr, self.nn,
+                        self.rho)
+            self.kmax = kmax
+            if kmax <= self.nbr.shape[1]:
+                return
+            # more neighbours than the list holds (a compressed state): grow and redo
+            self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)
+            self.grows += 1
+
+    def neighbour_pass(self):
+        """Grid + density only (used for the start-up summary)."""
+        self.build_grid()
+        self.density()
+
+    def step(self, dt_rule):
+        """One step. dt_rule(amax2, vmax2) -> dt is called once forces are known.
+        Returns (dt, nbad)."""
+        pt = self.phase_time
+        clock = time.perf_counter
+        n, prm = self.n, self.prm
+        t0 = clock()
+        self.build_grid()
+        t1 = clock()
+        self.density()
+        t2 = clock()
+        self.passes["eos"](self.rho, n, prm, self.prs)
+        t3 = clock()
+        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, n, self.nbr, self.nn,
+                                      prm, self.acc)
+        t4 = clock()
+        visc = self.passes.get("viscosity_force")
+        if visc is not None:
+            visc(self.pos, self.vel, self.rho, self.prs, n, self.nbr, self.nn, prm, self.acc)
+        t5 = clock()
+        amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
+        dt = dt_rule(float(amax2), float(vmax2))
+        t6 = clock()
+        nbad = self.passes["update"](self.pos, self.vel, self.acc, self.rho, n,
+                                     self.dtype.type(dt), prm, self.obst, self.flags)
+        t7 = clock()
+        pt["grid"] += t1 - t0
+        pt["density"] += t2 - t1
+        pt["pressure"] += t3 - t2
+        pt["pressure_force"] += t4 - t3
+        pt["viscosity_force"] += t5 - t4
+        pt["external"] += t6 - t5
+        pt["update"] += t7 - t6
+        return dt, nbad
+
+    # -- state -------------------------------------------------------------
+    def add_particles(self, pos, vel, first_id: int) -> int:
+        k = pos.shape[1]
+        if self.n + k > self.capacity:
+            k = self.capacity - self.n
+        s = slice(self.n, self.n + k)
+        self.pos[:, s] = pos[:, :k]
+        self.vel[:, s] = vel[:, :k]
+        self.ids[s] = np.arange(first_id, first_id + k)
+        self.n += k
+        return k
+
+    def bytes_allocated(self) -> int:
+        arrays = [self.pos, self.vel, self.pos_b, self.vel_b, self.ids, self.ids_b, self.acc,
+                  self.rho, self.prs, self.flags, self.cell, self.perm, self.nn, self.nbr,
+                  self.cstart]
+        return int(sum(a.nbytes for a in arrays))
