@@ -12,7 +12,6 @@ ParaView plays the run with the right time values.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -21,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .reader import Run, open_run
-from .render import _progress, note, reports_errors, write_atomically
+from .render import check_folder, note, progress_bar, reports_errors, write_atomically
 
 FORMATS = ("vtu", "vtp")
 
@@ -41,6 +40,8 @@ def frame_dataset(run: Run, k: int, fmt: str = "vtu"):
     for name in ("velocity", "density", "pressure", "id"):
         if name in data and n:
             mesh.point_data[name] = _as_3d(data[name]) if name == "velocity" else data[name]
+    if "velocity" in mesh.point_data:
+        mesh.set_active_vectors("velocity")
     return mesh
 
 
@@ -79,12 +80,12 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
         if not selected:
             raise InputError(f"{run.path} has no complete frames to export")
         folder = Path(out_dir) if out_dir is not None else run.path.with_name(f"{run.path.stem}_vtk")
-        _make_folder(folder)
+        check_folder(folder)
         if progress and not run.finished:
             note(f"the run's status is '{run.status_state}'; exporting the "
                  f"{run.n_frames} complete frames it has")
         entries = []
-        for k in _progress(selected, enabled=progress and len(selected) > 1):
+        for k in progress_bar(selected, enabled=progress and len(selected) > 1, desc="export"):
             name = f"{run.path.stem}_{k:05d}.{fmt}"
             mesh = frame_dataset(run, k, fmt)
             write_atomically(folder / name, lambda tmp: mesh.save(tmp, binary=True))
@@ -92,18 +93,6 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
         pvd = folder / f"{run.path.stem}.pvd"
         write_atomically(pvd, lambda tmp: Path(tmp).write_text(pvd_text(entries)))
     return pvd
-
-
-def _make_folder(folder: Path) -> None:
-    """Create folder (and parents) and check new files can be written in it."""
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"cannot export to {folder}: it is a file, not a folder")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create folder {folder}: {e.strerror or e}") from None
-    if not os.access(folder, os.W_OK):
-        raise InputError(f"cannot write to folder {folder}: permission denied")
 
 
 @click.command("export")

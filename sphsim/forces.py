@@ -1,4 +1,4 @@
-"""Pressure (equation of state), pressure force, viscosity force, external force.
+"""Pressure force, viscosity force, external force.
 
 Accelerations (force per unit mass, m/s^2), after the paper (Mueller 2003):
 - pressure, eq. 13 with eq. 6:  a_i = -sum_j m (p_i + p_j) / (2 rho_i rho_j) grad W_ij
@@ -25,28 +25,13 @@ from .jit import jit, pjit
 from .kernels import g_spiky, g_spiky_paper, lap_visc
 
 
-def build_eos_pass(ch: L.Choices):
-    TAIT = ch.eos == L.EOS_TAIT
-    CLAMP = ch.clamp
-
-    @pjit
-    def eos_pass(rho, n, prm, prs):
-        rho0 = prm[L.RHO0]
-        for i in prange(n):
-            if TAIT:
-                p = prm[L.B] * ((rho[i] / rho0) ** prm[L.GAMMA] - 1)
-            else:
-                p = prm[L.K] * (rho[i] - rho0)
-            if CLAMP:
-                p = max(p, p * 0)
-            prs[i] = p
-
-    return eos_pass
-
-
-def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool):
+def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
+                     external: bool = False):
     """A pass over the neighbour list computing the pressure and/or viscosity
-    acceleration; writes (or adds to, if accumulate) acc."""
+    acceleration; writes (or adds to, if accumulate) acc. With `external` it
+    also adds gravity and returns (max |a|^2, max |v|^2) (the production step
+    fuses everything into this one pass); otherwise it returns zeros."""
+    EXTERNAL = external
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -66,6 +51,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
 
     @pjit
     def force_pass(pos, vel, rho, prs, n, nbr, nn, prm, acc):
+        amax = prm[0] * 0
+        vmax = prm[0] * 0
         h = prm[L.H]
         m = prm[L.MASS]
         eps = prm[L.EPS]
@@ -137,8 +124,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 inv = 1 / (rhoi * rhoj)
                 if r2 > tiny2:
                     r = np.sqrt(r2)
-                else:  # coincident: unit separation along x, sign by index
-                    r = r2 * 0
+                elif j == i and e == j:  # i itself (it is in its own list)
+                    continue
+                else:  # coincident: a tiny separation along x, sign by index
                     dx = h * 1e-6 if i > j else -h * 1e-6
                     dy = dx * 0
                     dz = dx * 0
@@ -158,6 +146,13 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)
+            if EXTERNAL:
+                ax += prm[L.G]
+                ay += prm[L.G + 1]
+                if DIM == 3:
+                    az += prm[L.G + 2]
+                amax = max(amax, ax * ax + ay * ay + az * az)
+                vmax = max(vmax, vxi * vxi + vyi * vyi + vzi * vzi)
             if accumulate:
                 acc[0, i] += ax
                 acc[1, i] += ay
@@ -168,6 +163,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 acc[1, i] = ay
                 if DIM == 3:
                     acc[2, i] = az
+        return amax, vmax
 
     return force_pass
 

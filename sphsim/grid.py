@@ -19,7 +19,7 @@ from numba import prange
 
 from . import layout as L
 from .jit import jit, pjit
-from .kernels import w_paper16, w_poly6
+from .eos import eos_function
 
 NCHUNK = 64  # fixed chunking of the parallel bounding-box reduction (thread-count independent)
 
@@ -55,8 +55,8 @@ def bounding_box(pos, n, part, out):
 
 
 @jit
-def plan_grid(box, dim, h, max_cells, periodic, dlo, dhi, gi, gf):
-    """Choose origin, cell counts and sizes from the bounding box."""
+def plan_grid(box, dim, cmin, max_cells, periodic, dlo, dhi, reach, gi, gf):
+    """Choose origin, cell counts and sizes (at least cmin = h / reach) from the bounding box."""
     ncell = 1
     for a in range(dim):
         lo = box[0, a]
@@ -68,7 +68,7 @@ def plan_grid(box, dim, h, max_cells, periodic, dlo, dhi, gi, gf):
         lo = min(max(lo, dlo[a]), dhi[a])
         hi = max(min(hi, dhi[a]), lo)
         ext = hi - lo
-        na = max(1, int(ext / h))
+        na = max(1, int(ext / cmin))
         gf[a] = lo
         gf[6 + a] = dhi[a] - dlo[a]
         gi[a] = na
@@ -82,12 +82,12 @@ def plan_grid(box, dim, h, max_cells, periodic, dlo, dhi, gi, gf):
                 na = max(1, gi[a] // 2)
                 gf[3 + a] = gf[3 + a] * na / gi[a]
                 gi[a] = na
-            elif periodic[a] and gi[a] > 3:
-                na = max(3, gi[a] // 2)
+            elif periodic[a] and gi[a] > 2 * reach + 1:
+                na = max(2 * reach + 1, gi[a] // 2)
                 gf[3 + a] = gf[3 + a] * na / gi[a]
                 gi[a] = na
             ncell *= gi[a]
-        if ncell > max_cells and all_minimal(gi, dim, periodic):
+        if ncell > max_cells and all_minimal(gi, dim, periodic, reach):
             break
     for a in range(dim, 3):
         gi[a] = 1
@@ -97,9 +97,9 @@ def plan_grid(box, dim, h, max_cells, periodic, dlo, dhi, gi, gf):
 
 
 @jit
-def all_minimal(gi, dim, periodic):
+def all_minimal(gi, dim, periodic, reach):
     for a in range(dim):
-        if gi[a] > (3 if periodic[a] else 1):
+        if gi[a] > (2 * reach + 1 if periodic[a] else 1):
             return False
     return True
 
@@ -112,6 +112,17 @@ def cell_coord(x, o, inv, n):
     if t >= n:
         return n - 1
     return int(t)
+
+
+@jit
+def gap(f, o, cs):
+    """Distance along one axis from a particle at fraction f of its cell to the
+    cell o steps away (cells of size cs); 0 for its own cell."""
+    if o > 0:
+        return (o - f) * cs
+    if o < 0:
+        return (f + (-o - 1)) * cs
+    return f * 0
 
 
 @pjit
@@ -162,29 +173,42 @@ def gather_int(src, perm, n, dst):
         dst[k] = src[perm[k]]
 
 
-def build_density_pass(ch: L.Choices):
-    """The fused neighbour search + density pass for one set of choices."""
+def build_density_pass(ch: L.Choices, with_eos: bool):
+    """The fused neighbour search + density pass for one set of choices.
+
+    Cells are at least h / R wide (R = layout.REACH), so the stencil is
+    (2R+1)^dim cells; the 2R+1 cells of a row along x are contiguous in the
+    sorted order and are scanned as one range. With `with_eos` the pressure is
+    computed in the same pass (the production step); without, the equation of
+    state is its own phase (the paper's phase breakdown)."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
     PAPER16 = ch.density_kernel == 1
-    NSUB = (1 << DIM) - 1  # nonempty subsets of axes
+    R = L.REACH
+    EOS = with_eos
+    eos = eos_function(ch)
 
     @jit
     def kern(r2, prm):
+        """W(r) / C, the kernel without its constant; zero for r >= h."""
         if PAPER16:
-            return w_paper16(r2, prm[L.H16], prm[L.CW])
-        return w_poly6(r2, prm[L.H2], prm[L.CW])
+            if r2 < prm[L.H2]:
+                d = prm[L.H16] - r2 ** 0.8
+                d2 = d * d
+                return d2 * d2
+            return r2 * 0
+        d = max(prm[L.H2] - r2, r2 * 0)  # branch-free: most candidates fall outside h
+        return d * d * d
 
     @pjit
-    def density_pass(pos, n, cstart, gi, gf, prm, nbr, nn, rho):
+    def density_pass(pos, n, cstart, gi, gf, prm, nbr, nn, rho, prs):
         """rho[i] = sum_j m W(r_ij) over neighbours and wall ghosts; nbr[i, :nn[i]] the list.
         Returns the largest neighbour count (a count above nbr.shape[1] means overflow)."""
         kcap = nbr.shape[1]
         h = prm[L.H]
         h2 = prm[L.H2]
-        m = prm[L.MASS]
-        w0 = prm[L.W0]
+        mc = prm[L.MASS] * prm[L.CW]
         nx, ny, nz = gi[0], gi[1], gi[2]
         lx, ly, lz = gf[6], gf[7], gf[8]
         kmax = 0
@@ -192,9 +216,15 @@ def build_density_pass(ch: L.Choices):
             xi = pos[0, i]
             yi = pos[1, i]
             zi = pos[2, i] if DIM == 3 else xi * 0
-            cx = cell_coord(xi, gf[0], gf[3], nx)
+            tx = (xi - gf[0]) * gf[3]
+            ty = (yi - gf[1]) * gf[4]
+            tz = (zi - gf[2]) * gf[5] if DIM == 3 else ty * 0
             cy = cell_coord(yi, gf[1], gf[4], ny)
             cz = cell_coord(zi, gf[2], gf[5], nz) if DIM == 3 else 0
+            fy = ty - cy  # position inside its cell, in cell units
+            fz = tz - cz
+            csy = 1 / gf[4] if gf[4] > 0 else ty * 0
+            csz = 1 / gf[5] if gf[5] > 0 else ty * 0
             # nearest wall on each non-periodic axis, if within h
             mask = 0
             wx = xi * 0
@@ -222,31 +252,45 @@ def build_density_pass(ch: L.Choices):
                     elif prm[L.DHI + 2] - zi < h:
                         mask |= 4
                         wz = prm[L.DHI + 2]
-            acc = w0  # self
+            acc = xi * 0
             k = 0
-            zlo, zhi = (-1, 2) if DIM == 3 else (0, 1)
+            kl = kcap - 1
+            zlo, zhi = (-R, R + 1) if DIM == 3 else (0, 1)
             for oz in range(zlo, zhi):
                 czz = cz + oz
+                gz = ty * 0  # distance from i to this layer of cells along z
                 if DIM == 3:
                     if P2:
                         czz = (czz + nz) % nz
                     elif czz < 0 or czz >= nz:
                         continue
-                for oy in range(-1, 2):
+                    gz = gap(fz, oz, csz)
+                for oy in range(-R, R + 1):
                     cyy = cy + oy
                     if P1:
                         cyy = (cyy + ny) % ny
                     elif cyy < 0 or cyy >= ny:
                         continue
+                    gy = gap(fy, oy, csy)
+                    rem = h2 - gy * gy - gz * gz
+                    if rem <= 0:  # this row of cells lies farther than h
+                        continue
+                    # the cells of the row within sqrt(rem) of xi along x
+                    rx = np.sqrt(rem) * gf[3]
+                    xa = int(np.floor(tx - rx))
+                    xb = int(np.floor(tx + rx))
+                    if not P0:
+                        xa = max(xa, 0)
+                        xb = min(xb, nx - 1)
                     row = (czz * ny + cyy) * nx
-                    for ox in range(-1, 2) if P0 else range(0, 1):
+                    for cxu in range(xa, xb + 1) if P0 else range(0, 1):
                         if P0:
-                            c0 = row + (cx + ox + nx) % nx
+                            c0 = row + (cxu % nx + nx) % nx
                             s = cstart[c0]
                             e = cstart[c0 + 1]
                         else:
-                            s = cstart[row + max(cx - 1, 0)]
-                            e = cstart[row + min(cx + 1, nx - 1) + 1]
+                            s = cstart[row + xa]
+                            e = cstart[row + xb + 1]
                         for j in range(s, e):
                             dx = xi - pos[0, j]
                             dy = yi - pos[1, j]
@@ -258,29 +302,37 @@ def build_density_pass(ch: L.Choices):
                             if DIM == 3 and P2:
                                 dz -= lz * np.round(dz / lz)
                             r2 = dx * dx + dy * dy + dz * dz
-                            if r2 < h2 and j != i:
-                                acc += kern(r2, prm)
-                                if k < kcap:
-                                    nbr[i, k] = j
-                                k += 1
+                            # branch-free compaction: write always, advance if inside h
+                            # (i itself is in its own list; the force pass skips it)
+                            acc += kern(r2, prm)
+                            nbr[i, min(k, kl)] = j
+                            k += r2 < h2
                             if MIRROR and mask != 0:
                                 # distance to j's mirror image across the walls in S
-                                gx = xi + pos[0, j] - 2 * wx
-                                gy = yi + pos[1, j] - 2 * wy
-                                gz = (zi + pos[2, j] - 2 * wz) if DIM == 3 else dx * 0
-                                for S in range(1, NSUB + 1):
-                                    if S & mask != S:
-                                        continue
-                                    ex = gx if S & 1 else dx
-                                    ey = gy if S & 2 else dy
-                                    ez = gz if S & 4 else dz
-                                    g2 = ex * ex + ey * ey + ez * ez
-                                    if g2 < h2:
-                                        acc += kern(g2, prm)
-                                        if k < kcap:
-                                            nbr[i, k] = j | (S << L.JBITS)
-                                        k += 1
-            rho[i] = m * acc
+                                # (mirroring axis a changes r^2 by q_a = m_a^2 - d_a^2)
+                                mx = xi + pos[0, j] - 2 * wx
+                                my = yi + pos[1, j] - 2 * wy
+                                mz = (zi + pos[2, j] - 2 * wz) if DIM == 3 else dx * 0
+                                qx = mx * mx - dx * dx
+                                qy = my * my - dy * dy
+                                qz = mz * mz - dz * dz
+                                S = mask
+                                while S != 0:  # the nonempty subsets of mask, branch-free inside
+                                    g2 = r2
+                                    if S & 1:
+                                        g2 += qx
+                                    if S & 2:
+                                        g2 += qy
+                                    if S & 4:
+                                        g2 += qz
+                                    acc += kern(g2, prm)
+                                    nbr[i, min(k, kl)] = j | (S << L.JBITS)
+                                    k += g2 < h2
+                                    S = (S - 1) & mask
+            r = mc * acc
+            rho[i] = r
+            if EOS:
+                prs[i] = eos(r, prm)
             nn[i] = min(k, kcap)
             kmax = max(kmax, k)
         return kmax

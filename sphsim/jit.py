@@ -6,7 +6,31 @@ thread count: every parallel loop writes only its own particle, and the only
 parallel reductions are max and integer sums, which are exact.
 """
 
+import hashlib
+import os
+from pathlib import Path
+
+import numba
 from numba import njit
+
+
+def cache_dir() -> str:
+    """Where compiled kernels are cached: one folder per version of the sphsim
+    sources (a hash of every module), so a cached kernel never outlives the code
+    it was compiled from, even when only a constant in another module changed.
+    SPHSIM_CACHE_DIR moves it (default ~/.cache/sphsim); NUMBA_CACHE_DIR, if
+    set, wins."""
+    h = hashlib.sha256(numba.__version__.encode())
+    for p in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    base = os.environ.get("SPHSIM_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sphsim")
+    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba.config.CACHE_DIR = cache_dir()
 
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 FLAGS = dict(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy", boundscheck=False)

@@ -29,6 +29,7 @@ G = 20  # 20, 21, 22: gravity
 REST, DELTA, VMAX2, RHOMAX, W0 = 23, 24, 25, 26, 27
 NPRM = 28
 
+REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
 JMASK = (1 << JBITS) - 1
 MAX_PARTICLES = 1 << JBITS

@@ -264,7 +264,14 @@ def _reason(e: BaseException) -> str:
 
 
 def _open_hdf5(path: Path):
-    """h5py.File opened read-only (SWMR when possible), or an InputError."""
+    """h5py.File opened read-only, or an InputError.
+
+    A finished file is opened plainly: HDF5 then checks it is complete, while
+    a SWMR reader skips that check and can hang on a truncated file. Only a
+    file marked as open for writing (a run in progress, or one whose process
+    was killed) is opened in SWMR mode, after checking it is not shorter than
+    its superblock says.
+    """
     import h5py
 
     if not path.exists():
@@ -278,13 +285,40 @@ def _open_hdf5(path: Path):
     if not is_hdf5:
         raise InputError(f"{path} is not an HDF5 file (sphsim output files are HDF5)")
     try:
-        return h5py.File(path, "r", swmr=True)
-    except OSError:
-        pass
-    try:
         return h5py.File(path, "r")
     except OSError as e:
-        raise InputError(f"{path} is damaged or truncated: {_reason(e)}") from None
+        if "already open for write" not in str(e):
+            raise InputError(_damaged(path, e)) from None
+    if _shorter_than_stored(path):
+        raise InputError(f"{path} is truncated: it is shorter than its HDF5 header says "
+                         "(an incomplete copy?)")
+    try:
+        return h5py.File(path, "r", swmr=True)
+    except OSError as e:
+        raise InputError(
+            f"{path} is marked as open for writing and cannot be read while it is ({_reason(e)}); "
+            "if no run is writing it any more, 'h5clear -s' clears the mark"
+        ) from None
+
+
+def _damaged(path: Path, e: OSError) -> str:
+    if "truncated file" in str(e):
+        return f"{path} is truncated: it is shorter than its HDF5 header says (an incomplete copy?)"
+    return f"{path} is damaged: {_reason(e)}"
+
+
+def _shorter_than_stored(path: Path) -> bool:
+    """True if the file is smaller than the end-of-file address in its superblock (v2/v3)."""
+    with open(path, "rb") as f:
+        head = f.read(48)
+    if len(head) < 12 or head[8] not in (2, 3) or head[9] not in (4, 8):
+        return False
+    size = head[9]
+    if len(head) < 12 + 3 * size:
+        return True
+    base = int.from_bytes(head[12 : 12 + size], "little")
+    eof = int.from_bytes(head[12 + 2 * size : 12 + 3 * size], "little")
+    return path.stat().st_size < base + eof
 
 
 _RANGE = re.compile(r"^(\d*)\.\.(\d*)$")

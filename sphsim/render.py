@@ -35,6 +35,7 @@ BACKGROUND_TOP, BACKGROUND_BOTTOM = "#dfe8f2", "#ffffff"
 WATER_COLORS = ("#08306b", "#0f5aa3", "#2f86cf", "#6cb6ea", "#b5e2fa")
 SURFACE_COLOR = "#4f9fe0"
 SURFACE_EDGE_COLOR = "#1c5c9c"
+FLOOR_COLOR = "#d3d9df"
 MAX_SURFACE_CELLS = {2: 4_000_000, 3: 3_000_000}
 
 # Fragment shader for the point-gaussian mapper: a sphere impostor with a
@@ -158,26 +159,29 @@ def plan_output(run_path: Path, out: str | None, still: float | None) -> Output:
 
 def _writable(output: Output, make_parent: bool = False) -> Output:
     """output, after checking its folder exists (or can be made) and accepts new files."""
-    folder = output.path if output.kind == "pngdir" else output.path.parent
-    if output.kind == "pngdir" or make_parent:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise InputError(f"cannot create folder {folder}: {e.strerror or e}") from None
-    elif not folder.is_dir():
-        raise InputError(f"cannot write {output.path}: folder {folder} does not exist")
     if output.kind != "pngdir" and output.path.is_dir():
         raise InputError(f"cannot write {output.path}: it is a folder")
+    folder = output.path if output.kind == "pngdir" else output.path.parent
+    if not (output.kind == "pngdir" or make_parent or folder.is_dir()):
+        raise InputError(f"cannot write {output.path}: folder {folder} does not exist")
+    check_folder(folder)
+    return output
+
+
+def check_folder(folder: Path) -> None:
+    """Create folder (and parents) if needed and check a new file can be made in it."""
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"cannot write into {folder}: it is a file, not a folder")
     try:
+        folder.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".sphsim-write-test-")
         os.close(fd)
         os.unlink(probe)
     except OSError as e:
-        raise InputError(f"cannot write to folder {folder}: {e.strerror or e}") from None
-    return output
+        raise InputError(f"cannot write into folder {folder}: {e.strerror or e}") from None
 
 
-def _write_atomically(path: Path, write) -> None:
+def write_atomically(path: Path, write) -> None:
     """Call write(temp_path) on a temporary file next to path, then rename it to path.
 
     On any error or Ctrl-C the temporary file is removed, so no partial
@@ -226,10 +230,10 @@ def write_images(output: Output, images, frames: list[int], fps: float) -> None:
                 imageio.imwrite(tmp, image, format="PNG")
     else:
         for k, image in zip(frames, images):
-            _write_atomically(output.path / f"frame_{k:05d}.png",
+            write_atomically(output.path / f"frame_{k:05d}.png",
                               lambda tmp: imageio.imwrite(tmp, image, format="PNG"))
         return
-    _write_atomically(output.path, write)
+    write_atomically(output.path, write)
 
 
 # -- what to draw ---------------------------------------------------------
@@ -320,6 +324,18 @@ def _n_labels(clim) -> int:
     return 5
 
 
+def _label_format(clim, n_labels: int) -> str:
+    """printf format showing every colour bar label exactly, with as few decimals as possible."""
+    labels = np.linspace(clim[0], clim[1], n_labels)
+    scale = max(abs(clim[0]), abs(clim[1]), 1e-300)
+    if scale >= 1e6 or scale < 1e-3:
+        return "%.3g"
+    for decimals in range(6):
+        if np.all(np.abs(np.round(labels, decimals) - labels) <= 1e-6 * scale):
+            return f"%.{decimals}f"
+    return "%.3g"
+
+
 def water_colormap():
     from matplotlib.colors import LinearSegmentedColormap
 
@@ -366,6 +382,27 @@ def _box_mesh(lo, hi, dim: int, z: float = 0.0):
         return pv.Box(_bounds3(lo, hi))
     (x0, y0), (x1, y1) = lo, hi
     corners = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]])
+    return pv.PolyData(corners, faces=[4, 0, 1, 2, 3])
+
+
+def _floor_mesh(run: Run):
+    """The wall of the 3D domain facing up (against gravity), as a quad.
+
+    Drawn one particle radius below the wall, so that the spheres of the
+    particles resting on it are not cut in half by it.
+    """
+    import pyvista as pv
+
+    up, _, _ = view_axes(run)
+    axis = int(np.argmax(np.abs(up)))
+    below = run.particle_radius * (1 if up[axis] > 0 else -1)
+    level = (run.domain_lo[axis] if up[axis] > 0 else run.domain_hi[axis]) - below
+    a, b = [i for i in range(3) if i != axis]
+    corners = np.zeros((4, 3))
+    corners[:, axis] = level
+    for row, (u, v) in enumerate([(0, 0), (1, 0), (1, 1), (0, 1)]):
+        corners[row, a] = (run.domain_lo, run.domain_hi)[u][a]
+        corners[row, b] = (run.domain_lo, run.domain_hi)[v][b]
     return pv.PolyData(corners, faces=[4, 0, 1, 2, 3])
 
 
@@ -493,6 +530,8 @@ class FrameRenderer:
         walls = _box_mesh(run.domain_lo, run.domain_hi, run.dim)
         p.add_mesh(walls.outline() if run.dim == 3 else walls.extract_all_edges(),
                    color="#40464d", line_width=2, lighting=False)
+        if run.dim == 3:
+            p.add_mesh(_floor_mesh(run), color=FLOOR_COLOR, ambient=0.7, diffuse=0.3)
         for lo, hi in run.obstacles:
             if run.dim == 3:
                 p.add_mesh(_box_mesh(lo, hi, 3), color="#9aa3ad", opacity=0.45, show_edges=True,
@@ -520,11 +559,12 @@ class FrameRenderer:
         # the point-gaussian mapper draws direct RGBA colours (pyvista's '__rgba__')
         self.lookup_table = actor.mapper.lookup_table if colored else None
         if colored:
+            n_labels = _n_labels(clim)
             bar = self.plotter.add_scalar_bar(
                 title=quantity_title(self.color_by, self.run.dim), vertical=True,
                 position_x=0.87, position_y=0.16, width=0.05, height=0.66,
-                title_font_size=18, label_font_size=16, n_labels=_n_labels(clim),
-                fmt="%.3g", color="black")
+                title_font_size=18, label_font_size=16, n_labels=n_labels,
+                fmt=_label_format(clim, n_labels), color="black")
             bar.SetVerticalTitleSeparation(12)
             _use_font(bar.GetTitleTextProperty(), bar.GetLabelTextProperty())
 
@@ -697,7 +737,7 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
         renderer = FrameRenderer(run, color_by=color_by, clim=clim, size=size,
                                  camera=camera, surface=surface)
         try:
-            bar = _progress(selected, enabled=progress and len(selected) > 1)
+            bar = progress_bar(selected, enabled=progress and len(selected) > 1)
             images = (renderer.draw(k) for k in bar)
             write_images(output, images, selected, fps or default_fps(run, selected))
         finally:
@@ -721,10 +761,10 @@ def _select(run: Run, frames, every: int, still) -> list[int]:
     return selected
 
 
-def _progress(frames, enabled: bool):
+def progress_bar(frames, enabled: bool, desc: str = "render"):
     from tqdm import tqdm
 
-    return tqdm(frames, desc="render", unit="frame", disable=not enabled, file=sys.stderr,
+    return tqdm(frames, desc=desc, unit="frame", disable=not enabled, file=sys.stderr,
                 leave=False)
 
 

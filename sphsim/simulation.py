@@ -32,7 +32,7 @@ class DtLimits:
 
 
 class Simulation:
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, phased: bool = False):
         self.scene = sc = scene
         self.dim = sc.dim
         self.dtype = np.dtype(sc["scene.precision"])
@@ -51,7 +51,7 @@ class Simulation:
         self.lattice_neighbours = lat
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
         self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
-                               int(1.5 * lat) + 8, obst)
+                               int(1.5 * lat) + 8, obst, phased=phased)
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -114,12 +114,12 @@ class Simulation:
         per_particle *= np.dtype(self.scene["output.precision"]).itemsize
         per_particle += 8 * ("id" in fields)
         n_end = s.capacity
-        interior = s.nn[:n][s.nn[:n] > 0]
+        interior = s.nn[:n] - 1  # each list holds the particle itself
         return dict(
             particles=n, capacity=s.capacity,
             lattice_neighbours=self.lattice_neighbours,
             mean_neighbours=float(interior.mean()) if interior.size else 0.0,
-            max_neighbours=int(s.nn[:n].max()) if n else 0,
+            max_neighbours=int(s.nn[:n].max()) - 1 if n else 0,
             density_ratio=(float(ratio.mean()), float(ratio.min()), float(ratio.max())) if n else (0, 0, 0),
             dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity,
             dt=fixed if fixed > 0 else min(lim.smallest(), self.scene["time.dt_max"]),
@@ -178,7 +178,6 @@ class Simulation:
         interval = self.scene["output.interval"]
         if self.steps == 0 and self.frames == 0:
             self.stepper.neighbour_pass()  # density and pressure for frame 0
-            self.stepper.passes["eos"](self.stepper.rho, self.stepper.n, self.prm, self.stepper.prs)
             self._frame(writer)
         start = self.steps
         while self.time < duration * (1 - 1e-12):

@@ -19,23 +19,32 @@ import time
 
 import numpy as np
 
-from . import forces, grid, integrator
+from . import eos, forces, grid, integrator
 from . import layout as L
 
 PHASES = ("grid", "density", "pressure", "pressure_force", "viscosity_force", "external", "update")
+FUSED_PHASES = ("grid", "density", "forces", "update")
 
 
 @functools.lru_cache(maxsize=None)
-def compiled_passes(ch: L.Choices):
-    """Build (once per set of choices) the jitted passes for a scene."""
-    passes = {
-        "update": integrator.build_update_pass(ch),
-        "density": grid.build_density_pass(ch),
-        "eos": forces.build_eos_pass(ch),
-        "pressure_force": forces.build_force_pass(ch, True, False, False),
-    }
-    if ch.visc != L.VISC_NONE:
-        passes["viscosity_force"] = forces.build_force_pass(ch, False, True, True)
+def compiled_passes(ch: L.Choices, phased: bool = False):
+    """Build (once per set of choices) the jitted passes for a scene.
+
+    The production step (phased=False) fuses the equation of state into the
+    density pass and pressure, viscosity and gravity into one force pass: four
+    phases. phased=True builds the paper's seven phases as separate passes,
+    for the per-phase breakdown of `sphsim bench`; the two agree to round-off (their sums
+    are grouped differently)."""
+    visc = ch.visc != L.VISC_NONE
+    passes = {"update": integrator.build_update_pass(ch),
+              "density": grid.build_density_pass(ch, with_eos=not phased)}
+    if phased:
+        passes["eos"] = eos.build_eos_pass(ch)
+        passes["pressure_force"] = forces.build_force_pass(ch, True, False, False)
+        if visc:
+            passes["viscosity_force"] = forces.build_force_pass(ch, False, True, True)
+    else:
+        passes["forces"] = forces.build_force_pass(ch, True, visc, False, external=True)
     return passes
 
 
@@ -44,7 +53,7 @@ class Stepper:
     and advances them one step at a time."""
 
     def __init__(self, ch: L.Choices, prm: np.ndarray, pos, vel, ids, capacity: int,
-                 neighbours_hint: int, obstacles: np.ndarray):
+                 neighbours_hint: int, obstacles: np.ndarray, phased: bool = False):
         dim = ch.dim
         dt = prm.dtype
         self.ch, self.prm, self.dtype = ch, prm, dt
@@ -75,11 +84,14 @@ class Stepper:
         self.gi = np.zeros(4, np.int64)
         self.gf = np.zeros(9, np.float64)
         self.periodic = np.array(ch.periodic, np.bool_)
+        self.cell_min = float(prm[L.H]) / L.REACH
         self.dlo = prm[L.DLO:L.DLO + 3].astype(np.float64)
         self.dhi = prm[L.DHI:L.DHI + 3].astype(np.float64)
         self.obst = np.ascontiguousarray(obstacles, dtype=dt).reshape(-1, 2, dim)
-        self.passes = compiled_passes(ch)
-        self.phase_time = dict.fromkeys(PHASES, 0.0)
+        self.phased = phased
+        self.passes = compiled_passes(ch, phased)
+        self.phases = PHASES if phased else FUSED_PHASES
+        self.phase_time = dict.fromkeys(self.phases, 0.0)
         self.kmax = 0
         self.grows = 0
 
@@ -87,8 +99,8 @@ class Stepper:
     def build_grid(self):
         n = self.n
         grid.bounding_box(self.pos, n, self.part, self.box)
-        grid.plan_grid(self.box, self.ch.dim, float(self.prm[L.H]), self.max_cells, self.periodic,
-                       self.dlo, self.dhi, self.gi, self.gf)
+        grid.plan_grid(self.box, self.ch.dim, self.cell_min, self.max_cells, self.periodic,
+                       self.dlo, self.dhi, L.REACH, self.gi, self.gf)
         grid.assign_cells(self.pos, n, self.gi, self.gf, self.cell)
         grid.counting_sort(self.cell, n, self.gi[3], self.cstart, self.perm)
         grid.gather_vec(self.pos, self.perm, n, self.pos_b)
@@ -102,7 +114,7 @@ class Stepper:
         dens = self.passes["density"]
         while True:
             kmax = dens(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr, self.nn,
-                        self.rho)
+                        self.rho, self.prs)
             self.kmax = kmax
             if kmax <= self.nbr.shape[1]:
                 return
@@ -111,13 +123,39 @@ class Stepper:
             self.grows += 1
 
     def neighbour_pass(self):
-        """Grid + density only (used for the start-up summary)."""
+        """Grid, density and pressure only (the start-up summary and frame 0)."""
         self.build_grid()
         self.density()
+        if self.phased:
+            self.passes["eos"](self.rho, self.n, self.prm, self.prs)
 
     def step(self, dt_rule):
         """One step. dt_rule(amax2, vmax2) -> dt is called once forces are known.
         Returns (dt, nbad)."""
+        if self.phased:
+            return self._step_phased(dt_rule)
+        pt = self.phase_time
+        clock = time.perf_counter
+        n, prm = self.n, self.prm
+        t0 = clock()
+        self.build_grid()
+        t1 = clock()
+        self.density()
+        t2 = clock()
+        amax2, vmax2 = self.passes["forces"](self.pos, self.vel, self.rho, self.prs, n, self.nbr,
+                                             self.nn, prm, self.acc)
+        dt = dt_rule(float(amax2), float(vmax2))
+        t3 = clock()
+        nbad = self.passes["update"](self.pos, self.vel, self.acc, self.rho, n,
+                                     self.dtype.type(dt), prm, self.obst, self.flags)
+        t4 = clock()
+        pt["grid"] += t1 - t0
+        pt["density"] += t2 - t1
+        pt["forces"] += t3 - t2
+        pt["update"] += t4 - t3
+        return dt, nbad
+
+    def _step_phased(self, dt_rule):
         pt = self.phase_time
         clock = time.perf_counter
         n, prm = self.n, self.prm

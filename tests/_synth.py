@@ -118,10 +118,10 @@ def block_2d(path, spacing=0.02, n_frames=3, **kw):
 
 
 def emitter_run(path, spacing=0.05, n_frames=4, **kw):
-    """3D run whose particle count grows every frame (an emitter)."""
+    """3D run whose particle count grows every frame (an emitter), from 0 particles."""
     lo, hi = np.zeros(3), np.ones(3)
     full = lattice([0, 0, 0], [0.5, 0.5, 0.5], spacing)
-    sizes = np.linspace(len(full) // 4, len(full), n_frames).astype(int)
+    sizes = np.linspace(0, len(full), n_frames).astype(int)
     frames = [{"position": full[:m], "velocity": np.ones((m, 3)) * 0.1 * (k + 1),
                "id": np.arange(m)} for k, m in enumerate(sizes)]
     return write_run(path, frames, dim=3, spacing=spacing, domain=(lo, hi), **kw)

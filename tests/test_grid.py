@@ -1,0 +1,342 @@
+"""Grid neighbour search and density against brute force (property-based).
+
+Random particle sets, including points exactly on cell faces and on the domain
+walls, coincident particles, periodic axes (minimum image) and mirror-wall
+ghosts, are put straight into a Stepper; after its grid + density pass every
+particle's neighbour list and density must equal an O(N^2) numpy computation.
+
+Pairs whose squared distance lies within 1e-12 of h^2 may fall either way:
+the jitted distance is computed with fastmath contraction (FMA), so it can
+differ from numpy's in the last bits; such a pair adds at most C (1e-12 h^2)^3
+to the density, far below any tolerance used here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import toml_text
+from sphsim import grid, kernels
+from sphsim import layout as L
+from sphsim.scene import parse_scene
+from sphsim.simulation import Simulation
+
+BAND = 1e-12  # relative band around h^2 where a pair may fall either way (see above)
+SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+def stepper_with(points, h, lo, hi, walls="reflect", periodic=None):
+    """A Stepper holding exactly `points` (n, dim); the scene's block only sizes its capacity."""
+    points = np.asarray(points, float)
+    n, dim = points.shape
+    lo, hi = list(map(float, lo)), list(map(float, hi))
+    k = math.ceil(n ** (1 / dim)) + 1
+    spacing = min(h, min(b - a for a, b in zip(lo, hi)) / k) * (1 - 1e-6)
+    tables = {
+        "scene": {"dim": dim},
+        "domain": {"lo": lo, "hi": hi, "walls": walls, "periodic": periodic or [False] * dim},
+        "fluid": {"rest_density": 1000.0, "spacing": spacing, "h": h},
+        # the same equation of state and viscosity as the small scenes (shared compiled passes)
+        "eos": {"model": "tait", "sound_speed": 20.0, "clamp_negative": True},
+        "viscosity": {"model": "morris", "nu": 1e-3},
+        "time": {"duration": 1.0},
+        "block": [{"lo": lo, "hi": hi}],
+    }
+    sim = Simulation(parse_scene(toml_text(tables), "grid-test.toml"))
+    s = sim.stepper
+    assert s.capacity >= n
+    s.n = n
+    s.pos[:, :n] = points.T
+    s.vel[:, :n] = 0.0
+    s.ids[:n] = np.arange(n)
+    return sim
+
+
+def nearest_walls(x, h, lo, hi, periodic):
+    """Per axis: the wall a particle at x mirrors across (the density pass's rule), or None."""
+    walls = []
+    for a in range(len(x)):
+        if periodic[a]:
+            walls.append(None)
+        elif x[a] - lo[a] < h:
+            walls.append(lo[a])
+        elif hi[a] - x[a] < h:
+            walls.append(hi[a])
+        else:
+            walls.append(None)
+    return walls
+
+
+def brute_force(pos, h, lo, hi, periodic, mirror):
+    """For each i: {(j, S): r < h} (S = 0 real, else the mirrored axes), the same with
+    the BAND widened both ways, and the density sum C sum W (self included)."""
+    n, dim = pos.shape
+    c = kernels.constants(dim, h)["poly6"]
+    h2 = h * h
+    length = np.asarray(hi) - np.asarray(lo)
+    sure, maybe, wsum = [], [], np.zeros(n)
+    for i in range(n):
+        images = [(0, pos)]
+        if mirror:
+            walls = nearest_walls(pos[i], h, lo, hi, periodic)
+            mask = sum(1 << a for a in range(dim) if walls[a] is not None)
+            for S in range(1, 1 << dim):
+                if S & mask == S:
+                    img = pos.copy()
+                    for a in range(dim):
+                        if S >> a & 1:
+                            img[:, a] = 2 * walls[a] - pos[:, a]
+                    images.append((S, img))
+        si, mi = set(), set()
+        for S, img in images:
+            d = pos[i] - img
+            for a in range(dim):
+                if periodic[a] and not S >> a & 1:
+                    d[:, a] -= length[a] * np.round(d[:, a] / length[a])
+            r2 = np.sum(d * d, axis=1)
+            si |= {(j, S) for j in np.flatnonzero(r2 < h2 * (1 - BAND))}
+            mi |= {(j, S) for j in np.flatnonzero(r2 < h2 * (1 + BAND))}
+            inside = r2 < h2
+            wsum[i] += np.sum(c * (h2 - r2[inside]) ** 3)
+        sure.append(si)
+        maybe.append(mi)
+    return sure, maybe, wsum
+
+
+def check_against_brute_force(sim, points, mirror=False):
+    s = sim.stepper
+    n = len(points)
+    sc = sim.scene
+    h, lo, hi = sc["fluid.h"], sc["domain.lo"], sc["domain.hi"]
+    periodic = sc["domain.periodic"]
+    ids_before = s.ids[:n].copy()
+    s.neighbour_pass()
+    # the reordering is a permutation that carries every particle's data along
+    ids = s.ids[:n]
+    assert sorted(ids.tolist()) == sorted(ids_before.tolist())
+    pos = s.pos[:, :n].T.copy()
+    assert np.array_equal(pos, np.asarray(points, float)[ids])
+    sure, maybe, wsum = brute_force(pos, h, lo, hi, periodic, mirror)
+    m = sc["fluid.mass"]
+    for i in range(n):
+        entries = s.nbr[i, : s.nn[i]].astype(np.int64)
+        got = [(int(e & L.JMASK), int(e >> L.JBITS)) for e in entries]
+        assert len(got) == len(set(got)), f"particle {i}: duplicate neighbour entries {got}"
+        assert s.nn[i] <= s.nbr.shape[1]
+        found = set(got) - {(i, 0)}  # a particle may list itself (the force pass skips it)
+        assert sure[i] - {(i, 0)} <= found <= maybe[i], (
+            f"particle {i} at {pos[i]}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
+            f"extra {sorted(found - maybe[i])}")
+        # float64 sums of <= a few hundred positive terms, grouped differently: 1e-12
+        assert s.rho[i] == pytest.approx(m * wsum[i], rel=1e-12), f"density of particle {i}"
+    if not mirror:
+        assert all(e >> L.JBITS == 0 for i in range(n) for e in s.nbr[i, : s.nn[i]])
+
+
+@st.composite
+def point_sets(draw, dim, lattice_domain=False, periodic=False):
+    """(points (n, dim), h, lo, hi): uniform points, points on multiples of h/2
+    (cell faces), on the walls, and duplicates."""
+    h = draw(st.sampled_from([0.05, 0.125, 0.25, 0.3]))
+    lo = [draw(st.sampled_from([0.0, -0.75, 1.25])) for _ in range(dim)]
+    if lattice_domain:  # a length that is a multiple of h/2: grid cells sit on the lattice
+        length = [draw(st.integers(6, 14)) * h / 2 for _ in range(dim)]
+    else:
+        length = [draw(st.floats(3.0 * h, 1.2)) for _ in range(dim)]
+    hi = [a + b for a, b in zip(lo, length)]
+    n = draw(st.integers(1, 90))
+
+    def coord(a):
+        half = h / 2
+        top = int(length[a] / half)
+        return st.one_of(
+            st.floats(lo[a], hi[a]),
+            st.sampled_from([lo[a], hi[a]]),
+            st.integers(0, top).map(lambda k: min(lo[a] + k * half, hi[a])),
+        )
+
+    pts = [[draw(coord(a)) for a in range(dim)] for _ in range(n)]
+    dup = draw(st.integers(0, 10))
+    for _ in range(dup):
+        pts.append(list(pts[draw(st.integers(0, len(pts) - 1))]))
+    return np.array(pts, float), h, lo, hi
+
+
+# -- plain walls (no ghosts) -------------------------------------------------------------------
+
+
+@settings(max_examples=60, **SETTINGS)
+@given(point_sets(2) | point_sets(2, lattice_domain=True))
+def test_neighbours_2d_equal_brute_force(case):
+    pts, h, lo, hi = case
+    check_against_brute_force(stepper_with(pts, h, lo, hi), pts)
+
+
+@settings(max_examples=60, **SETTINGS)
+@given(point_sets(3) | point_sets(3, lattice_domain=True))
+def test_neighbours_3d_equal_brute_force(case):
+    pts, h, lo, hi = case
+    check_against_brute_force(stepper_with(pts, h, lo, hi), pts)
+
+
+def test_all_particles_on_one_point():
+    pts = np.full((40, 3), 0.5)
+    sim = stepper_with(pts, 0.2, [0, 0, 0], [1, 1, 1])
+    check_against_brute_force(sim, pts)
+    s = sim.stepper
+    assert np.all(s.rho[:40] == s.rho[0])
+
+
+def test_particles_in_the_domain_corners():
+    pts = np.array([[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)]
+                   + [[0.0, 0.0, 0.1], [1.0, 0.9, 1.0]])
+    check_against_brute_force(stepper_with(pts, 0.3, [0, 0, 0], [1, 1, 1]), pts)
+
+
+def test_a_sparse_spread_over_a_large_box_coarsens_the_grid():
+    # h = 0.01 in a 10 m box: a grid of h-cells would need 1e12 cells; memory must
+    # follow the particle count, and the neighbours must still be exact
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(0.5, 9.5, (6, 3))
+    pts = np.concatenate([c + rng.uniform(-0.01, 0.01, (15, 3)) for c in centres] + [[[0, 0, 0], [10, 10, 10]]])
+    sim = stepper_with(pts, 0.01, [0, 0, 0], [10, 10, 10])
+    check_against_brute_force(sim, pts)
+    assert sim.stepper.gi[3] <= sim.stepper.max_cells
+
+
+@pytest.mark.parametrize("width", [1, 2, 3, 5, 8])
+def test_a_neighbour_list_too_short_grows_and_stays_exact(width):
+    # a dense cluster overflows a short list: the pass must grow it and redo, and a
+    # count that exactly fills the list must not be corrupted by later candidates
+    rng = np.random.default_rng(width)
+    pts = np.concatenate([rng.uniform(0.4, 0.6, (30, 3)), rng.uniform(0.0, 1.0, (30, 3))])
+    sim = stepper_with(pts, 0.2, [0, 0, 0], [1, 1, 1])
+    s = sim.stepper
+    s.nbr = np.zeros((s.capacity, width), np.int32)
+    check_against_brute_force(sim, pts)
+
+
+@pytest.mark.parametrize("count", range(1, 14))
+def test_a_list_filled_exactly_holds_only_neighbours(count):
+    # particle 0 has exactly `count` neighbours (itself included or not), then more
+    # candidates outside h in the same cells; try list widths around the count
+    pts = [[0.5, 0.5, 0.5]] + [[0.5 + 0.01 * k, 0.5, 0.5] for k in range(1, count)]
+    pts += [[0.5 + 0.15 * math.cos(t), 0.5 + 0.15 * math.sin(t), 0.5] for t in np.linspace(0, 6, 12)]
+    pts = np.array(pts)
+    for width in (count - 1, count, count + 1):
+        if width < 1:
+            continue
+        sim = stepper_with(pts, 0.1, [0, 0, 0], [1, 1, 1])
+        sim.stepper.nbr = np.zeros((sim.stepper.capacity, width), np.int32)
+        check_against_brute_force(sim, pts)
+
+
+# -- periodic axes: minimum image ----------------------------------------------------------------
+
+
+@settings(max_examples=50, **SETTINGS)
+@given(point_sets(3, periodic=True) | point_sets(3, lattice_domain=True, periodic=True))
+def test_neighbours_fully_periodic_equal_minimum_image_brute_force(case):
+    pts, h, lo, hi = case
+    sim = stepper_with(pts, h, lo, hi, walls="mirror", periodic=[True, True, True])
+    assert not sim.choices.mirror  # no walls at all
+    check_against_brute_force(sim, pts)
+
+
+def test_periodic_neighbours_across_the_seam():
+    # two particles 0.02 apart across the x seam (0.99 and 0.01) are neighbours
+    pts = np.array([[0.99, 0.5, 0.5], [0.01, 0.5, 0.5], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    sim = stepper_with(pts, 0.3, [0, 0, 0], [1, 1, 1], walls="mirror", periodic=[True, True, True])
+    check_against_brute_force(sim, pts)
+    s = sim.stepper
+    k = {int(i): k for k, i in enumerate(s.ids[:5])}
+    seam = {int(e & L.JMASK) for e in s.nbr[k[0], : s.nn[k[0]]]}
+    assert k[1] in seam
+
+
+# -- mirror walls: ghosts ------------------------------------------------------------------------
+
+
+@settings(max_examples=50, **SETTINGS)
+@given(point_sets(2) | point_sets(2, lattice_domain=True))
+def test_mirror_ghosts_2d_equal_brute_force(case):
+    pts, h, lo, hi = case
+    check_against_brute_force(stepper_with(pts, h, lo, hi, walls="mirror"), pts, mirror=True)
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(point_sets(3) | point_sets(3, lattice_domain=True))
+def test_mirror_ghosts_3d_equal_brute_force(case):
+    pts, h, lo, hi = case
+    check_against_brute_force(stepper_with(pts, h, lo, hi, walls="mirror"), pts, mirror=True)
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(point_sets(3) | point_sets(3, lattice_domain=True))
+def test_mirror_ghosts_with_a_periodic_axis_equal_brute_force(case):
+    # the configs/martin_moyce_3d.toml layout: walls on x and y, periodic along z
+    pts, h, lo, hi = case
+    sim = stepper_with(pts, h, lo, hi, walls="mirror", periodic=[False, False, True])
+    check_against_brute_force(sim, pts, mirror=True)
+
+
+def test_a_resting_lattice_has_rest_density_inside_and_full_density_at_a_mirror_wall():
+    # fluid.mass defaults to the mass at which the resting lattice has exactly the rest
+    # density; a mirror wall gives the particles next to it their full kernel support
+    # (their missing neighbours are their mirror images), so a lattice filling the box
+    # has rest density everywhere, walls and corners included
+    tables = {
+        "scene": {"dim": 2},
+        "domain": {"hi": [0.4, 0.4]},
+        "fluid": {"rest_density": 1000.0, "spacing": 0.02, "h_ratio": 2.5},
+        "eos": {"model": "tait", "sound_speed": 20.0, "clamp_negative": True},
+        "viscosity": {"model": "morris", "nu": 1e-3},
+        "time": {"duration": 1.0},
+        "block": [{"lo": [0.0, 0.0], "hi": [0.4, 0.4]}],
+    }
+    sim = Simulation(parse_scene(toml_text(tables), "lattice.toml"))
+    sim.stepper.neighbour_pass()
+    rho = sim.field("density")
+    # the lattice sum is the same float64 sum in another order: 1e-12
+    np.testing.assert_allclose(rho, 1000.0, rtol=1e-12)
+    # and with 'reflect' walls the wall particles lack that support
+    tables["domain"]["walls"] = "reflect"
+    sim = Simulation(parse_scene(toml_text(tables), "lattice.toml"))
+    sim.stepper.neighbour_pass()
+    rho = sim.field("density")
+    assert rho.min() < 0.5 * 1000.0 and rho.max() == pytest.approx(1000.0, rel=1e-12)
+
+
+# -- the binning primitives -----------------------------------------------------------------------
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.integers(0, 20), min_size=1, max_size=200))
+def test_counting_sort_is_a_stable_sort(cells):
+    cell = np.array(cells, np.int32)
+    n, ncell = len(cells), 21
+    cstart = np.zeros(ncell + 1, np.int32)
+    perm = np.zeros(n, np.int32)
+    grid.counting_sort(cell, n, ncell, cstart, perm)
+    assert np.array_equal(perm, np.argsort(cell, kind="stable"))
+    counts = np.bincount(cell, minlength=ncell)
+    assert np.array_equal(cstart, np.concatenate([[0], np.cumsum(counts)]))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(1, 300), st.integers(0, 2**31))
+def test_bounding_box_is_the_exact_min_and_max(n, seed):
+    rng = np.random.default_rng(seed)
+    pos = np.zeros((3, n + 5))
+    pos[:, :n] = rng.normal(size=(3, n))
+    pos[:, n:] = 1e9  # beyond n: must be ignored
+    part = np.zeros((grid.NCHUNK, 2, 3))
+    out = np.zeros((2, 3))
+    grid.bounding_box(pos, n, part, out)
+    assert np.array_equal(out[0], pos[:, :n].min(axis=1))
+    assert np.array_equal(out[1], pos[:, :n].max(axis=1))
