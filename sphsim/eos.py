@@ -14,30 +14,25 @@ from . import layout as L
 from .jit import jit, pjit
 
 
-def eos_function(ch: L.Choices):
-    """p(rho) for the scene's equation of state (jitted scalar function)."""
-    TAIT = ch.eos == L.EOS_TAIT
-    CLAMP = ch.clamp
-
-    @jit
-    def eos(rho, prm):
-        if TAIT:
-            p = prm[L.B] * ((rho / prm[L.RHO0]) ** prm[L.GAMMA] - 1)
-        else:
-            p = prm[L.K] * (rho - prm[L.RHO0])
-        if CLAMP:
-            p = max(p, p * 0)
-        return p
-
-    return eos
+@jit
+def pressure(rho, prm, tait, clamp):
+    """p(rho); tait and clamp are the scene's choices (constants where called)."""
+    if tait:
+        p = prm[L.B] * ((rho / prm[L.RHO0]) ** prm[L.GAMMA] - 1)
+    else:
+        p = prm[L.K] * (rho - prm[L.RHO0])
+    if clamp:
+        p = max(p, p * 0)
+    return p
 
 
 def build_eos_pass(ch: L.Choices):
-    eos = eos_function(ch)
+    TAIT = ch.eos == L.EOS_TAIT
+    CLAMP = ch.clamp
 
     @pjit
     def eos_pass(rho, n, prm, prs):
         for i in prange(n):
-            prs[i] = eos(rho[i], prm)
+            prs[i] = pressure(rho[i], prm, TAIT, CLAMP)
 
     return eos_pass

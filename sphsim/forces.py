@@ -25,6 +25,14 @@ from .jit import jit, pjit
 from .kernels import g_spiky, g_spiky_paper, lap_visc
 
 
+@jit
+def grad(r, prm, paper):
+    """|grad W| of the pressure-gradient kernel (spiky, or the paper's eq. 15)."""
+    if paper:
+        return g_spiky_paper(r, prm[L.H], prm[L.CG])
+    return g_spiky(r, prm[L.H], prm[L.CG])
+
+
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
                      external: bool = False):
     """A pass over the neighbour list computing the pressure and/or viscosity
@@ -42,12 +50,6 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     PAPERGRAD = ch.gradient_kernel == 1
     JMASK = L.JMASK
     JBITS = L.JBITS
-
-    @jit
-    def grad(r, prm):
-        if PAPERGRAD:
-            return g_spiky_paper(r, prm[L.H], prm[L.CG])
-        return g_spiky(r, prm[L.H], prm[L.CG])
 
     @pjit
     def force_pass(pos, vel, rho, prs, n, nbr, nn, prm, acc):
@@ -132,7 +134,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     dz = dx * 0
                     r = abs(dx)
                 if PRESSURE:
-                    f = m * (pi + prs[j]) * 0.5 * inv * grad(r, prm) / r
+                    f = m * (pi + prs[j]) * 0.5 * inv * grad(r, prm, PAPERGRAD) / r
                     ax += f * dx
                     ay += f * dy
                     az += f * dz
@@ -142,7 +144,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ay += f * (vyj - vyi)
                     az += f * (vzj - vzi)
                 if MORRIS:
-                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm) * r / (r2 + eta2)
+                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, False) * r / (r2 + eta2)  # true spiky
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)

@@ -19,7 +19,7 @@ from numba import prange
 
 from . import layout as L
 from .jit import jit, pjit
-from .eos import eos_function
+from .eos import pressure
 
 NCHUNK = 64  # fixed chunking of the parallel bounding-box reduction (thread-count independent)
 
@@ -115,6 +115,22 @@ def cell_coord(x, o, inv, n):
 
 
 @jit
+def kern(r2, prm, paper16):
+    """W(r) / C, the density kernel without its constant; zero for r >= h.
+    (Choices are plain arguments: a constant at every call site, so LLVM folds
+    them, and no jitted function is captured in a closure, which would defeat
+    numba's disk cache.)"""
+    if paper16:
+        if r2 < prm[L.H2]:
+            d = prm[L.H16] - r2 ** 0.8
+            d2 = d * d
+            return d2 * d2
+        return r2 * 0
+    d = max(prm[L.H2] - r2, r2 * 0)  # branch-free: most candidates fall outside h
+    return d * d * d
+
+
+@jit
 def gap(f, o, cs):
     """Distance along one axis from a particle at fraction f of its cell to the
     cell o steps away (cells of size cs); 0 for its own cell."""
@@ -187,19 +203,8 @@ def build_density_pass(ch: L.Choices, with_eos: bool):
     PAPER16 = ch.density_kernel == 1
     R = L.REACH
     EOS = with_eos
-    eos = eos_function(ch)
-
-    @jit
-    def kern(r2, prm):
-        """W(r) / C, the kernel without its constant; zero for r >= h."""
-        if PAPER16:
-            if r2 < prm[L.H2]:
-                d = prm[L.H16] - r2 ** 0.8
-                d2 = d * d
-                return d2 * d2
-            return r2 * 0
-        d = max(prm[L.H2] - r2, r2 * 0)  # branch-free: most candidates fall outside h
-        return d * d * d
+    TAIT = ch.eos == L.EOS_TAIT
+    CLAMP = ch.clamp
 
     @pjit
     def density_pass(pos, n, cstart, gi, gf, prm, nbr, nn, rho, prs):
@@ -304,7 +309,7 @@ def build_density_pass(ch: L.Choices, with_eos: bool):
                             r2 = dx * dx + dy * dy + dz * dz
                             # branch-free compaction: write always, advance if inside h
                             # (i itself is in its own list; the force pass skips it)
-                            acc += kern(r2, prm)
+                            acc += kern(r2, prm, PAPER16)
                             nbr[i, min(k, kl)] = j
                             k += r2 < h2
                             if MIRROR and mask != 0:
@@ -325,14 +330,14 @@ def build_density_pass(ch: L.Choices, with_eos: bool):
                                         g2 += qy
                                     if S & 4:
                                         g2 += qz
-                                    acc += kern(g2, prm)
+                                    acc += kern(g2, prm, PAPER16)
                                     nbr[i, min(k, kl)] = j | (S << L.JBITS)
                                     k += g2 < h2
                                     S = (S - 1) & mask
             r = mc * acc
             rho[i] = r
             if EOS:
-                prs[i] = eos(r, prm)
+                prs[i] = pressure(r, prm, TAIT, CLAMP)
             nn[i] = min(k, kcap)
             kmax = max(kmax, k)
         return kmax

@@ -14,16 +14,21 @@ import numba
 from numba import njit
 
 
+# the modules that hold jitted code or the constants it is compiled with
+KERNEL_MODULES = ("jit.py", "layout.py", "kernels.py", "grid.py", "eos.py", "forces.py",
+                  "integrator.py", "step.py")
+
+
 def cache_dir() -> str:
     """Where compiled kernels are cached: one folder per version of the sphsim
-    sources (a hash of every module), so a cached kernel never outlives the code
+    kernel sources (a hash of KERNEL_MODULES), so a cached kernel never outlives the code
     it was compiled from, even when only a constant in another module changed.
     SPHSIM_CACHE_DIR moves it (default ~/.cache/sphsim); NUMBA_CACHE_DIR, if
     set, wins."""
     h = hashlib.sha256(numba.__version__.encode())
-    for p in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
+    for name in KERNEL_MODULES:
+        h.update(name.encode())
+        h.update((Path(__file__).parent / name).read_bytes())
     base = os.environ.get("SPHSIM_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "sphsim")
     return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
