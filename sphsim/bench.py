@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import gc
-import io
 import json
 import math
 import os
@@ -403,12 +402,16 @@ class _Timing:
         sim.advance()  # the first step: JIT compile, or load from the disk cache
         first = clock() - t0
         compiled = _jit_misses(sim.stepper.passes) > misses0
-        t0 = clock()
-        sim.advance()
-        sim.advance()
-        return first, compiled, (clock() - t0) / 2
+        one = []
+        for _ in range(3):
+            t0 = clock()
+            sim.advance()
+            one.append(clock() - t0)
+        return first, compiled, float(np.median(one))
 
-    def block(self, state, steps):
+    def block(self, state, steps, max_wall=math.inf) -> int:
+        """Run `steps` steps from `state` (fewer if they take over max_wall seconds: a
+        busy machine); returns how many ran."""
         clock = time.perf_counter
         sim, st = self.sim, self.sim.stepper
         sim.set_state(state)
@@ -417,14 +420,20 @@ class _Timing:
         sim.wall_steps = 0.0
         t_sim = sim.time
         t0 = clock()
-        for _ in range(steps):
+        done = 0
+        while done < steps:
             sim.advance()
+            done += 1
+            if clock() - t0 > max_wall:
+                break
         wall = clock() - t0
+        steps = done
         self.walls.append(wall / steps)
         self.inner.append(sim.wall_steps / steps)
         self.phases.append({k: v / steps for k, v in st.phase_time.items()})
         self.sims.append((sim.time - t_sim) / wall)
         self.pairs.append(int(st.nn[:st.n].sum()))
+        return steps
 
     def block_untimed(self, state, steps):
         clock = time.perf_counter
@@ -483,18 +492,21 @@ def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time:
             tp = _Timing(simp)
             row["phased_first_step_s"] = tp.first_steps()[0]
             simp.set_state(state)
+        cap = 10 * max(min_time, steps * one)  # a block that overruns this much is cut short
+        ran = []
         for _ in range(repeat):
-            tm.block(state, steps)
+            k = tm.block(state, steps, cap)
+            ran.append(k)
             if check:  # the same steps from the same state, without the phase clocks
-                tm.block_untimed(state, steps)
+                tm.block_untimed(state, k)
             if tp is not None:
-                tp.block(state, steps)
+                tp.block(state, k)
     except UnstableError as e:
         row["unstable"] = str(e)[:300]
         if log:
             log(f"  {n}: unstable ({e})")
         return _fill_missing(row)
-    row["steps"], row["repeat"] = steps, repeat
+    row["steps"], row["repeat"] = int(np.median(ran)), repeat
     q = _quantiles(tm.walls)
     ms = q["median"] * 1e3
     row.update(ms_per_step=ms, ms_min=q["min"] * 1e3, ms_max=q["max"] * 1e3,
@@ -662,7 +674,7 @@ def speed_table(rows: list[dict]) -> str:
             f"{r['sim_s_per_wall_s']:>8.3g} {r['first_step_s']:>7.2f} s "
             f"{r['alloc_bytes_per_particle']:>6.0f} {r['rss_growth_bytes_per_particle']:>7.0f} "
             f"{r['rss_mb']:>7.0f}")
-    lines.append("1st step: the first step alone (JIT compilation, or loading numba's cache); "
+    lines.append("1st step: this count's first step (after the JIT warm-up, printed below); "
                  "B/part: bytes the stepper allocates per particle; RSS B/p: resident-memory "
                  "growth per particle")
     return "\n".join(lines)
@@ -828,8 +840,7 @@ ACCURACY_KNOBS = [
     ("kernel.density", "=", ["poly6", "paper16"]),
     ("kernel.gradient", "=", ["spiky", "spiky_paper"]),
 ]
-QUICK_KNOBS = [("time.cfl", "=", [0.5]), ("fluid.spacing", "x", [2.0]),
-               ("scene.precision", "=", ["float32", "float64"])]
+QUICK_KNOBS = [("time.cfl", "=", [0.5]), ("fluid.spacing", "x", [2.0])]  # no new compilation
 PROBLEMS = ("tank2d", "martin_moyce_2d")
 QUICK_DURATION = {"tank2d": 0.1, "tank3d": 0.05, "martin_moyce_2d": 0.1, "martin_moyce_3d": 0.05}
 
@@ -841,10 +852,6 @@ REPORTED = {"tank": ["p_rms", "p_bottom", "rho_max_err", "drift_rms", "surface_d
             "martin_moyce": ["front_rms", "front_rel_rms", "height_rms", "height_rel_rms",
                              "front_points", "height_points"]}
 BOOKKEEPING = ["mass_error", "energy_growth", "momentum_drift"]
-
-
-def _fmt_value(v) -> str:
-    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 def accuracy_points(problems, knobs) -> list[dict]:
@@ -859,7 +866,7 @@ def accuracy_points(problems, knobs) -> list[dict]:
     points = [dict(label="defaults", knob="defaults", value="", overrides={p: [] for p in problems})]
     for key, mode, values in knobs:
         for v in values:
-            ov, shown = {}, None
+            ov = {}
             for p, sc in base.items():
                 if mode == "=":
                     val = v
@@ -921,97 +928,107 @@ def run_accuracy(problems, knobs, duration: dict | None, log=None) -> list[dict]
 
 
 def _score(rows: list[dict], problems) -> None:
-    """Per problem: error (mean of its primary errors relative to the defaults' values,
-    times the defaults' ... kept absolute: the mean of the primary errors), wall time,
-    Pareto flags; overall: score = mean over problems of error / the defaults' error,
-    cost = total wall time, Pareto flag."""
+    """Adds per problem: error (the mean of its PRIMARY errors; inf when unstable),
+    work (steps x particles, a cost free of machine noise) and the Pareto flags
+    against wall time and against work; overall: score (mean over problems of error /
+    the defaults' error), wall_s and work (sums over problems) and their flags."""
     base = rows[0]
     for r in rows:
-        r["wall_s"] = 0.0
+        r["wall_s"], r["work"] = 0.0, 0.0
         ratios = []
         for p in problems:
+            if r.get(f"{p}.skipped"):  # the knob value is this scene's own: the defaults' run
+                r.update({k: v for k, v in base.items() if k.startswith(f"{p}.")})
             keys = PRIMARY[p]
-            if r.get(f"{p}.skipped"):  # same as the defaults for this problem
-                for key in ["wall_s", "steps", "particles", "unstable"] + keys:
-                    r[f"{p}.{key}"] = base.get(f"{p}.{key}", float("nan"))
             unstable = bool(r.get(f"{p}.unstable"))
-            errs = [r.get(f"{p}.{k}", float("nan")) for k in keys]
-            e = float(np.mean(errs)) if not unstable else float("inf")
-            r[f"{p}.error"] = e if math.isfinite(e) or unstable else float("nan")
-            r["wall_s"] += r.get(f"{p}.wall_s", float("nan"))
-            b = float(np.mean([base.get(f"{p}.{k}", float("nan")) for k in keys]))
-            ratios.append(e / b if b > 0 else float("nan"))
+            e = float("inf") if unstable else float(np.mean([r.get(f"{p}.{k}", math.nan) for k in keys]))
+            r[f"{p}.error"] = e
+            r[f"{p}.work"] = r.get(f"{p}.steps", math.nan) * r.get(f"{p}.particles", math.nan)
+            r["wall_s"] += r.get(f"{p}.wall_s", math.nan)
+            r["work"] += r[f"{p}.work"]
+            b = float(np.mean([base.get(f"{p}.{k}", math.nan) for k in keys]))
+            ratios.append(e / b if b > 0 else math.nan)
         r["score"] = float(np.mean(ratios))
-    for p in problems:
-        m = pareto_mask([r[f"{p}.wall_s"] for r in rows], [r[f"{p}.error"] for r in rows])
-        for r, f in zip(rows, m):
-            r[f"{p}.pareto"] = bool(f)
-    m = pareto_mask([r["wall_s"] for r in rows], [r["score"] for r in rows])
-    for r, f in zip(rows, m):
-        r["pareto"] = bool(f)
+    for tag, err in [("", "score")] + [(f"{p}.", f"{p}.error") for p in problems]:
+        for cost, flag in (("wall_s", "pareto"), ("work", "pareto_work")):
+            m = pareto_mask([r[f"{tag}{cost}"] for r in rows], [r[err] for r in rows])
+            for r, f in zip(rows, m):
+                r[f"{tag}{flag}"] = bool(f)
 
 
 def accuracy_columns(problems) -> list[str]:
-    cols = ["point", "knob", "value", "wall_s", "score", "pareto"]
+    """The accuracy CSV / JSON row keys, in order (documented in docs/benchmarks.md)."""
+    cols = ["point", "knob", "value", "score", "wall_s", "work", "pareto", "pareto_work"]
     for p in problems:
         fam = "tank" if p.startswith("tank") else "martin_moyce"
-        cols += [f"{p}.{k}" for k in ["error", "pareto", "wall_s", "compile_s", "steps", "particles",
-                                      "unstable"] + REPORTED[fam] + BOOKKEEPING]
+        cols += [f"{p}.{k}" for k in ["error", "wall_s", "work", "pareto", "pareto_work",
+                                      "compile_s", "steps", "particles", "unstable"]
+                 + REPORTED[fam] + BOOKKEEPING]
     return cols
 
 
+def _flags(r, tag="") -> str:
+    return ("*" if r[f"{tag}pareto"] else " ") + ("w" if r[f"{tag}pareto_work"] else " ")
+
+
 def accuracy_table(rows: list[dict], problems) -> str:
-    head = f"{'point':<36} {'wall s':>7} {'score':>6} {'front':>5}"
+    head = f"{'point':<30} {'score':>6} {'wall s':>7} {'Mwork':>7} {'front':>5}"
     for p in problems:
-        head += f" | {p[:16]:>16}: {'error':>8} {'wall s':>6} {'front':>5}"
+        head += f" | {p:>16} {'wall s':>7} {'Mwork':>7} {'front':>5}"
     lines = [head]
     for r in rows:
-        s = (f"{r['point']:<36} {r['wall_s']:>7.2f} {r['score']:>6.3g} "
-             f"{'*' if r['pareto'] else '':>5}")
+        s = (f"{r['point']:<30} {_f(r['score'], '6.3g'):>6} {_f(r['wall_s'], '7.2f'):>7} "
+             f"{_f(r['work'] / 1e6, '7.2f'):>7} {_flags(r):>5}")
         for p in problems:
             e = r[f"{p}.error"]
-            et = "UNSTABLE" if math.isinf(e) else f"{e:.3g}"
-            s += (f" | {'':>16}  {et:>8} {r[f'{p}.wall_s']:>6.2f} "
-                  f"{'*' if r[f'{p}.pareto'] else '':>5}")
+            et = "UNSTABLE" if math.isinf(e) else _f(e, ".4g")
+            s += (f" | {et:>16} {_f(r[f'{p}.wall_s'], '7.2f'):>7} "
+                  f"{_f(r[f'{p}.work'] / 1e6, '7.2f'):>7} {_flags(r, p + '.'):>5}")
         lines.append(s)
     errs = "; ".join(f"{p}: {' and '.join(PRIMARY[p])}" + (" (mean)" if len(PRIMARY[p]) > 1 else "")
                      for p in problems)
-    lines.append(f"error = {errs}. score = mean over problems of error / the defaults' error; "
-                 "wall s = run time without compilation; * = on the Pareto front (no other point "
-                 "both faster and more accurate)")
+    lines.append(f"error (columns under each problem) = {errs}. score = mean over the problems of "
+                 "error / the defaults' error. wall s: run time without compilation; Mwork: "
+                 "million particle-steps. front: * on the Pareto front against wall time, w "
+                 "against work (no other point is both cheaper and more accurate)")
     return "\n".join(lines)
 
 
 def bookkeeping_table(rows: list[dict], problems) -> str:
-    lines = [f"{'point':<36} " + " ".join(f"{p[:12] + '.' + k[:10]:>24}" for p in problems
-                                          for k in BOOKKEEPING)]
+    short = dict(mass_error="mass", energy_growth="E growth", momentum_drift="P drift")
+    head = f"{'point':<30} " + " | ".join(
+        f"{p:>16} " + " ".join(f"{short[k]:>9}" for k in BOOKKEEPING) for p in problems)
+    lines = [head]
     for r in rows:
-        lines.append(f"{r['point']:<36} " + " ".join(
-            f"{r.get(f'{p}.{k}', float('nan')):>24.3g}" for p in problems for k in BOOKKEEPING))
+        lines.append(f"{r['point']:<30} " + " | ".join(
+            f"{'':>16} " + " ".join(f"{_f(r.get(f'{p}.{k}', math.nan), '9.3g'):>9}"
+                                    for k in BOOKKEEPING) for p in problems))
     return "\n".join(lines)
 
 
 def defaults_verdict(rows: list[dict], problems) -> str:
-    """Whether the defaults lie on (or near) the Pareto front, and what beats them."""
+    """Whether the defaults lie on the Pareto front, and which points beat them."""
     base = rows[0]
     out = []
-    for tag, cost, err in [("overall", "wall_s", "score")] + [(p, f"{p}.wall_s", f"{p}.error")
-                                                             for p in problems]:
-        flag = base["pareto"] if tag == "overall" else base[f"{tag}.pareto"]
-        better = [r for r in rows[1:] if r[cost] <= base[cost] and r[err] <= base[err]
-                  and (r[cost] < base[cost] or r[err] < base[err])]
-        if flag or not better:
-            out.append(f"{tag}: the defaults are on the Pareto front")
-            continue
-        best = min(better, key=lambda r: (r[err], r[cost]))
-        out.append(f"{tag}: the defaults are dominated by {len(better)} point(s); e.g. {best['point']} "
-                   f"({best[cost]:.2f} s vs {base[cost]:.2f} s, error {best[err]:.3g} vs "
-                   f"{base[err]:.3g})")
+    for tag, err in [("", "score")] + [(f"{p}.", f"{p}.error") for p in problems]:
+        name = tag[:-1] or "overall (score)"
+        for cost, flag, unit in (("wall_s", "pareto", "s"), ("work", "pareto_work", "particle-steps")):
+            c, e = f"{tag}{cost}", err
+            if base[f"{tag}{flag}"]:
+                out.append(f"{name}, against {cost}: the defaults are on the Pareto front")
+                continue
+            better = [r for r in rows[1:] if r[c] <= base[c] and r[e] <= base[e]]
+            best = min(better, key=lambda r: (r[e], r[c]))
+            out.append(f"{name}, against {cost}: the defaults are dominated by "
+                       f"{', '.join(r['point'] for r in better)}; e.g. {best['point']}: "
+                       f"{best[c] / base[c]:.2g}x the cost, error {best[e]:.3g} vs {base[e]:.3g}")
     return "\n".join(out)
 
 
 def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
     plt = _plt()
+    from matplotlib.ticker import NullFormatter
+
     panels = [("overall", "wall_s", "score", "score (error / defaults' error)")] + [
         (p, f"{p}.wall_s", f"{p}.error", " + ".join(PRIMARY[p]) + (" (mean)" if len(PRIMARY[p]) > 1 else ""))
         for p in problems]
@@ -1031,13 +1048,14 @@ def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
             ax.scatter([x], [y], s=80 if is_def else 30, marker="*" if is_def else "o",
                        color="black" if is_def else colours[r["knob"]], zorder=3,
                        edgecolors="red" if r[flag] else "none", linewidths=1.2)
-            ax.annotate(r["value"] or "defaults", (x, y), fontsize=6, xytext=(3, 3),
-                        textcoords="offset points")
+            label = "defaults" if is_def else f"{r['knob'].split('.')[-1]}={r['value']}"
+            ax.annotate(label, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
         front = [i for i, r in enumerate(rows) if r[flag] and fin[i]]
         front.sort(key=lambda i: xs[i])
         if front:
             ax.step(xs[front], ys[front], where="post", color="red", lw=1, label="Pareto front")
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         if fin.any() and ys[fin].max() / max(ys[fin].min(), 1e-300) > 10:
             ax.set_yscale("log")
         ax.set_xlabel("wall time [s] (compilation excluded)")
@@ -1124,7 +1142,8 @@ def _check_out(path: str | None, what: str) -> None:
 @click.option("--repeat", type=click.IntRange(1, None), default=5, show_default=True,
               help="Timed blocks per count (all from the same state); the median is reported.")
 @click.option("--threads", "threads_text", metavar="K[,K...]",
-              help="Numba threads (default: all cores); a comma list sweeps them.")
+              help="Numba threads (default: all cores; with --accuracy 1); a comma list sweeps "
+                   "them.")
 @click.option("--precision", type=click.Choice(["float32", "float64"]),
               help="Solver precision (default: the scene's scene.precision).")
 @click.option("--csv", "csv_path", metavar="FILE", help="Write the rows as CSV ('-': stdout).")
@@ -1258,15 +1277,17 @@ def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_pa
                                  f"{', '.join(REFERENCES)}", param_hint="--problems")
     if len(threads) > 1:
         raise click.BadParameter("--accuracy takes one thread count", param_hint="--threads")
-    if threads[0] is not None:
-        numba.set_num_threads(threads[0])
+    # one thread unless asked: on a shared machine a parallel pass waits for a thread the OS
+    # gave to another process, which would swamp the wall times compared here
+    numba.set_num_threads(threads[0] if threads[0] is not None else 1)
     knobs = QUICK_KNOBS if quick else ACCURACY_KNOBS
     durations = None
     if duration is not None:
         durations = {p: duration for p in problems}
     elif quick:
         durations = {p: QUICK_DURATION[p] for p in problems}
-    log(f"bench --accuracy: {', '.join(problems)}; {'quick' if quick else 'full'} sweep")
+    log(f"bench --accuracy: {', '.join(problems)}; {'quick' if quick else 'full'} sweep, "
+        f"{numba.get_num_threads()} thread(s)")
     rows = run_accuracy(problems, knobs, durations, log=log)
     machine = machine_info()
     text = [accuracy_table(rows, problems), "", "mass / energy / momentum bookkeeping "

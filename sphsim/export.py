@@ -79,7 +79,8 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
         selected = run.select_frames(frames, every)
         if not selected:
             raise InputError(f"{run.path} has no complete frames to export")
-        folder = Path(out_dir) if out_dir is not None else run.path.with_name(f"{run.path.stem}_vtk")
+        default = run.path.with_name(f"{run.path.stem}_vtk")
+        folder = Path(out_dir) if out_dir is not None else default
         check_folder(folder)
         if progress and not run.finished:
             note(f"the run's status is '{run.status_state}'; exporting the "
@@ -99,10 +100,10 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
 @click.argument("path")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="vtu", show_default=True,
               help="vtu (unstructured grid) or vtp (polydata)")
-@click.option("--out", "-o", "out_dir", help="output folder [default: <input stem>_vtk]")
-@click.option("--frames", help="frames to export: all, 7, 0..10, 0..100:5, 20.., 1,4,9 [all]")
+@click.option("--out", "-o", "out_dir", metavar="DIR", help="output folder [default: <input stem>_vtk]")
+@click.option("--frames", metavar="SEL", help="frames to export: all, 7, 0..10, 0..100:5, 20.., 1,4,9 [all]")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
-              help="keep every N-th selected frame")
+              metavar="N", help="keep every N-th selected frame")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar or notes")
 @reports_errors
 def export_command(path, fmt, out_dir, frames, every, quiet):

@@ -1,8 +1,12 @@
 """Pressure force, viscosity force, external force.
 
 Accelerations (force per unit mass, m/s^2), after the paper (Mueller 2003):
-- pressure, eq. 13 with eq. 6:  a_i = -sum_j m (p_i + p_j) / (2 rho_i rho_j) grad W_ij
-  (symmetric in i, j, so internal forces conserve momentum exactly)
+- pressure:  a_i = -sum_j m (p_i + p_j) / (rho_i rho_j) grad W_ij
+  (symmetric in i, j, so internal forces conserve momentum exactly). The paper's
+  eq. 13 (Mueller 2003) divides by 2 rho_j: in the interior sum_j m p_i / rho_j
+  grad W_ij vanishes, so that form is half of -grad p / rho and a resting column
+  needs twice the hydrostatic pressure; without the 2 it is -grad p / rho
+  (docs/validation.md, hydrostatic tank).
 - viscosity 'mueller', eq. 18:  a_i = eps sum_j m (v_j - v_i) / (rho_i rho_j) lap W_ij
 - viscosity 'morris' (Morris et al. 1997, with mu = rho nu):
   a_i = sum_j m nu (rho_i + rho_j) / (rho_i rho_j) (r_ij . grad_i W_ij) / (r_ij^2 + 0.01 h^2) v_ij
@@ -22,14 +26,19 @@ from numba import prange
 
 from . import layout as L
 from .jit import jit, pjit
-from .kernels import g_spiky, g_spiky_paper, lap_visc
+from .kernels import g_paper16, g_poly6, g_spiky, g_spiky_paper, lap_visc
 
 
 @jit
-def grad(r, prm, paper):
-    """|grad W| of the pressure-gradient kernel (spiky, or the paper's eq. 15)."""
-    if paper:
+def grad(r, prm, kind):
+    """|grad W| of the pressure-gradient kernel: kind 0 spiky, 1 the paper's eq. 15,
+    2 the gradient of poly6, 3 of paper16 (kernel.gradient = "density")."""
+    if kind == 1:
         return g_spiky_paper(r, prm[L.H], prm[L.CG])
+    if kind == 2:
+        return g_poly6(r, prm[L.H2], prm[L.CW])
+    if kind == 3:
+        return g_paper16(r, prm[L.H16], prm[L.CW])
     return g_spiky(r, prm[L.H], prm[L.CG])
 
 
@@ -47,7 +56,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     PRESSURE = pressure
     MUELLER = viscosity and ch.visc == L.VISC_MUELLER
     MORRIS = viscosity and ch.visc == L.VISC_MORRIS
-    PAPERGRAD = ch.gradient_kernel == 1
+    # 0 spiky, 1 spiky_paper, 2/3 the gradient of the density kernel (poly6/paper16)
+    GRADK = ch.gradient_kernel if ch.gradient_kernel < 2 else 2 + ch.density_kernel
     JMASK = L.JMASK
     JBITS = L.JBITS
 
@@ -134,7 +144,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     dz = dx * 0
                     r = abs(dx)
                 if PRESSURE:
-                    f = m * (pi + prs[j]) * 0.5 * inv * grad(r, prm, PAPERGRAD) / r
+                    f = m * (pi + prs[j]) * inv * grad(r, prm, GRADK) / r
                     ax += f * dx
                     ay += f * dy
                     az += f * dz
@@ -144,7 +154,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ay += f * (vyj - vyi)
                     az += f * (vzj - vzi)
                 if MORRIS:
-                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, False) * r / (r2 + eta2)  # true spiky
+                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, 0) * r / (r2 + eta2)  # true spiky
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)

@@ -1,9 +1,13 @@
 """The one project-wide set of JIT flags.
 
-fastmath allows contraction and reassociation but not 'nnan'/'ninf', so the
-stability watch can still see NaN and inf. Results do not depend on the
-thread count: every parallel loop writes only its own particle, and the only
-parallel reductions are max and integer sums, which are exact.
+fastmath allows contraction but not 'nnan'/'ninf', so the stability watch can
+still see NaN and inf, and not 'reassoc': with reassociation a kernel freshly
+compiled and the same kernel loaded from the disk cache round differently (the
+force pass, in the last bits), so a run and its --resume in another process
+were not bit for bit the same (tests/test_cli_run.py, cold cache). Results do
+not depend on the thread count: every parallel loop writes only its own
+particle, and the only parallel reductions are max and integer sums, which are
+exact.
 """
 
 import hashlib
@@ -37,7 +41,7 @@ def cache_dir() -> str:
 if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = cache_dir()
 
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+FASTMATH = {"nsz", "arcp", "contract", "afn"}  # no "reassoc": see the module docstring
 FLAGS = dict(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy", boundscheck=False)
 
 jit = njit(**FLAGS)  # scalar helpers and serial loops

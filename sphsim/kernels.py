@@ -12,6 +12,10 @@ Constants: ../shared/reference/mueller2003_kernel_constants.csv.
              2D variant uses the 2D poly6 constant.
 - spiky      grad W = -G(r) r_vec / r,     G = C (h - r)^2, C = 45/(pi h^6) (3D), 30/(pi h^5) (2D)
 - spiky_paper G = C (h - r)^3: the paper's eq. 15 as printed (not the derivative of a kernel).
+- density    G = -dW/dr of the density kernel itself: poly6 6 C r (h^2 - r^2)^2, paper16
+             6.4 C r^0.6 (h^1.6 - r^1.6)^3 (C the density kernel's constant). Only this
+             pairing makes the pressure force the gradient of the elastic energy, so the
+             pressure force conserves energy; spiky with poly6 does not (docs/stability.md).
 - viscosity  lap W = C (h - r),            C = 45/(pi h^6) (3D); 2D: 20/(pi h^5), the 3D shape
              with the 2D kernel normalisation (the exact 2D Laplacian is not linear).
 """
@@ -21,7 +25,7 @@ import math
 from .jit import jit
 
 DENSITY_KERNELS = ("poly6", "paper16")
-GRADIENT_KERNELS = ("spiky", "spiky_paper")
+GRADIENT_KERNELS = ("spiky", "spiky_paper", "density")
 
 
 def constants(dim: int, h: float) -> dict:
@@ -61,6 +65,20 @@ def g_spiky(r, h, c):
 def g_spiky_paper(r, h, c):
     d = h - r
     return c * d * d * d
+
+
+@jit
+def g_poly6(r, h2, c):
+    """|grad W| of poly6 (c: the poly6 constant)."""
+    d = h2 - r * r
+    return 6.0 * c * r * d * d
+
+
+@jit
+def g_paper16(r, h16, c):
+    """|grad W| of the paper's eq. 10 kernel (c: its constant)."""
+    d = h16 - (r * r) ** 0.8
+    return 6.4 * c * (r * r) ** 0.3 * d * d * d
 
 
 @jit

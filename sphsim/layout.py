@@ -75,7 +75,8 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[H], prm[H2], prm[H16] = h, h * h, h**1.6
     prm[MASS] = sc["fluid.mass"]
     prm[CW] = c["poly6"]
-    prm[CG] = c[sc["kernel.gradient"]]
+    # "density" uses the density kernel's constant (CW); CG stays spiky's (Morris viscosity)
+    prm[CG] = c.get(sc["kernel.gradient"], c["spiky"])
     prm[CL] = c["visc"]
     prm[RHO0] = sc["fluid.rest_density"]
     cs = sc["eos.sound_speed"]

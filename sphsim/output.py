@@ -15,6 +15,8 @@ import datetime
 import json
 import os
 import platform
+import re
+import socket
 from pathlib import Path
 
 import h5py
@@ -123,7 +125,7 @@ class Writer:
         w = cls(f, p, list(sc["output.fields"]), sc["output.precision"])
         w._tmp = tmp
         f.swmr_mode = True
-        w.set_status("running", "")
+        w.set_status("running", _writer_tag())
         # the file gets its real name once it is a valid sphsim file
         os.replace(tmp, p)
         write_xdmf(p, dim, sc["output.fields"], sc["output.precision"], [], [], [])
@@ -139,10 +141,24 @@ class Writer:
             if run.dim != sim.dim:
                 raise InputError(f"--resume {p}: the file is a {run.dim}D run but the scene is "
                                  f"{sim.dim}D; give the scene the file was made from")
+            state, message = run.status_state, str(run.status.get("message", ""))
         try:
             f = h5py.File(p, "r+", libver="latest")
         except OSError as e:
-            raise InputError(f"--resume {p}: cannot open it for writing ({e})") from None
+            if state != "running" or "already open for write" not in str(e):
+                raise InputError(f"--resume {p}: cannot open it for writing ({e})") from None
+            # a killed writer leaves the file marked as open for SWMR writing, and HDF5 will
+            # not open it for writing again: unless its writer still runs, rebuild it
+            pid = _live_writer(message)
+            if pid is not None:
+                raise InputError(f"--resume {p}: the run is still being written by process {pid}; "
+                                 "stop it first (Ctrl-C), then resume") from None
+            try:
+                _rebuild(p)
+                f = h5py.File(p, "r+", libver="latest")
+            except OSError as e2:
+                raise InputError(f"--resume {p}: its writer was killed and the file cannot be "
+                                 f"reopened ({e2}); it was left as it was") from None
         try:
             cur = int(f["checkpoint/current"][()])
             if cur < 0:
@@ -179,7 +195,7 @@ class Writer:
                 prec)
         w._resumed_wall = float(fr["wall"][frames - 1]) if frames else 0.0
         f.swmr_mode = True
-        w.set_status("running", "resumed")
+        w.set_status("running", f"resumed; {_writer_tag()}")
         return w
 
     _resumed_wall = 0.0
@@ -275,6 +291,44 @@ class Writer:
             return int(json.loads(self.f["status"][()].decode().strip())["failed_frame"])
         except (ValueError, KeyError):
             return -1
+
+
+def _writer_tag() -> str:
+    """The status message while running: which process writes the file."""
+    return f"written by pid {os.getpid()} on {socket.gethostname()}"
+
+
+def _live_writer(message: str) -> int | None:
+    """The pid of a process on this machine that is still writing a "running" file
+    (its status message is _writer_tag()), or None."""
+    m = re.search(r"pid (\d+) on (\S+)", message)
+    if not m or m.group(2) != socket.gethostname() or int(m.group(1)) == os.getpid():
+        return None
+    pid = int(m.group(1))
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        return pid
+    try:  # a killed process not yet reaped by its parent is a zombie: it writes nothing
+        if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+            return None
+    except (OSError, IndexError):
+        pass
+    return pid
+
+
+def _rebuild(p: Path) -> None:
+    """Copy every object of p (readable in SWMR mode) into a fresh file that replaces it;
+    the copies keep their chunking, filters and growable shapes."""
+    tmp = p.with_name(p.name + ".partial")
+    with h5py.File(p, "r", swmr=True) as src, h5py.File(tmp, "w", libver="latest") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        for name in src:
+            src.copy(src[name], dst, name=name)
+    os.replace(tmp, p)
 
 
 def write_xdmf(path: Path, dim: int, fields, precision: str, times, offsets, counts) -> None:

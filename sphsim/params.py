@@ -109,9 +109,12 @@ PARAMS: tuple[Param, ...] = (
       "Density kernel: Mueller's poly6 (normalised), or 'paper16', the paper's eq. 10 "
       "315/(64 pi h^9) (h^1.6 - d^1.6)^4 exactly as printed (not normalised).",
       choices=("poly6", "paper16")),
-    P("kernel", "gradient", "str", "-", "spiky",
-      "Pressure-gradient kernel: Mueller's spiky, grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), or "
-      "'spiky_paper', the paper's eq. 15 with (h-r)^3.", choices=("spiky", "spiky_paper")),
+    P("kernel", "gradient", "str", "-", "density",
+      "Pressure-gradient kernel: 'density', the gradient of the density kernel (the only choice "
+      "whose pressure force conserves energy; see docs/stability.md); Mueller's 'spiky', "
+      "grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), which with poly6 densities creates energy in "
+      "violent flows and is unstable at h_ratio >= 2.5; or 'spiky_paper', the paper's eq. 15 "
+      "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
     # eos
     P("eos", "model", "str", "-", "tait",
       "Equation of state: 'linear' p = k (rho - rho0) (the paper's eq. 11), or 'tait' "
@@ -212,7 +215,8 @@ def reference_markdown() -> str:
                   "|---|---|---|---|---|---|"]
         for p in table_params(table):
             kind = {"vec": "dim-vector", "bools": "dim bools"}.get(p.kind, p.kind)
-            lines.append(f"| `{p.key}` | {kind} | {p.unit} | {p.default_text()} | {p.range_text()} "
-                         f"| {p.meaning} |")
+            cells = [f"`{p.key}`", kind, p.unit, p.default_text(), p.range_text(), p.meaning]
+            # a bare | would split the cell (choices read "linear | tait")
+            lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
         lines.append("")
     return "\n".join(lines)

@@ -106,7 +106,8 @@ class Run:
         self.domain_lo = np.asarray(f["domain/lo"][()], dtype=np.float64)
         self.domain_hi = np.asarray(f["domain/hi"][()], dtype=np.float64)
         if "obstacles" in f:
-            self.obstacles = np.asarray(f["obstacles"][()], dtype=np.float64).reshape(-1, 2, self.dim)
+            obstacles = np.asarray(f["obstacles"][()], dtype=np.float64)
+            self.obstacles = obstacles.reshape(-1, 2, self.dim)
         else:
             self.obstacles = np.zeros((0, 2, self.dim))
 
@@ -170,6 +171,14 @@ class Run:
         return 0.5 * float(self.attrs["spacing"])
 
     @property
+    def particle_volume(self) -> float:
+        """m^dim per particle: mass / rest_density, else spacing^dim."""
+        mass, rho = self.attrs.get("mass"), self.attrs.get("rest_density")
+        if mass and rho and mass > 0 and rho > 0:
+            return float(mass) / float(rho)
+        return float(self.attrs.get("spacing", 2.0 * self.particle_radius)) ** self.dim
+
+    @property
     def smoothing_length(self) -> float:
         """m; kernel support radius h."""
         if "smoothing_length" in self.attrs:
@@ -219,7 +228,8 @@ class Run:
         try:
             return {name: self._file["particles"][name][start:stop] for name in fields}
         except (OSError, KeyError, ValueError) as e:
-            raise InputError(f"{self.path} is damaged: cannot read frame {k}: {_reason(e)}") from None
+            raise InputError(
+                f"{self.path} is damaged: cannot read frame {k}: {_reason(e)}") from None
 
     def nearest_frame(self, t: float) -> int:
         """Index of the frame whose scene time is nearest t (s)."""

@@ -24,11 +24,11 @@ import click
 import numpy as np
 
 from .errors import InputError, SphsimError
+from .jit import jit
 from .reader import Run, open_run
 
 COLOR_QUANTITIES = ("speed", "density", "pressure", "none")
 CAMERA_PRESETS = ("iso", "front", "side", "top")
-MOVIE_SUFFIXES = (".mp4", ".gif")
 
 BACKGROUND_TOP, BACKGROUND_BOTTOM = "#dfe8f2", "#ffffff"
 # speed: slow water deep blue, fast water pale (foam)
@@ -36,6 +36,8 @@ WATER_COLORS = ("#08306b", "#0f5aa3", "#2f86cf", "#6cb6ea", "#b5e2fa")
 SURFACE_COLOR = "#4f9fe0"
 SURFACE_EDGE_COLOR = "#1c5c9c"
 FLOOR_COLOR = "#d3d9df"
+OBSTACLE_COLOR = "#9aa3ad"
+LINE_COLOR = "#40464d"
 MAX_SURFACE_CELLS = {2: 4_000_000, 3: 3_000_000}
 
 # Fragment shader for the point-gaussian mapper: a sphere impostor with a
@@ -130,42 +132,37 @@ class Output:
     path: Path
 
     @property
-    def is_movie(self) -> bool:
-        return self.kind in ("mp4", "gif")
+    def folder(self) -> Path:
+        return self.path if self.kind == "pngdir" else self.path.parent
 
 
 def plan_output(run_path: Path, out: str | None, still: float | None) -> Output:
-    """Decide the output from --out (or the default) and check it can be written."""
+    """The output named by --out (or the default for the run at run_path); no side effects."""
+    still_name = f"{run_path.stem}_t{still:g}s.png" if still is not None else None
     if out is None:
-        if still is not None:
-            return _writable(Output("png", run_path.with_name(f"{run_path.stem}_t{still:g}s.png")))
-        return _writable(Output("mp4", run_path.with_suffix(".mp4")))
+        return Output("png", run_path.with_name(still_name)) if still_name else \
+            Output("mp4", run_path.with_suffix(".mp4"))
     path = Path(out)
     if out.endswith(("/", os.sep)) or path.is_dir() or path.suffix == "":
-        if still is not None:
-            path = path / f"{run_path.stem}_t{still:g}s.png"
-            return _writable(Output("png", path), make_parent=True)
-        return _writable(Output("pngdir", path))
+        return Output("png", path / still_name) if still_name else Output("pngdir", path)
     kind = path.suffix.lower().lstrip(".")
     if kind not in ("mp4", "gif", "png"):
         raise InputError(
             f"cannot write {path}: unsupported type {path.suffix!r}; use .mp4, .gif, "
             ".png (with --still), or a folder (ending in /) for PNG frames"
         )
-    if still is not None and kind != "png":
+    if still_name and kind != "png":
         raise InputError(f"--still writes one PNG image, not {path.name}: use --out NAME.png")
-    return _writable(Output(kind, path))
+    return Output(kind, path)
 
 
-def _writable(output: Output, make_parent: bool = False) -> Output:
-    """output, after checking its folder exists (or can be made) and accepts new files."""
+def check_output(output: Output) -> None:
+    """Check output can be written: its folder exists (PNG folders are made) and takes files."""
     if output.kind != "pngdir" and output.path.is_dir():
         raise InputError(f"cannot write {output.path}: it is a folder")
-    folder = output.path if output.kind == "pngdir" else output.path.parent
-    if not (output.kind == "pngdir" or make_parent or folder.is_dir()):
-        raise InputError(f"cannot write {output.path}: folder {folder} does not exist")
-    check_folder(folder)
-    return output
+    if output.kind != "pngdir" and not output.folder.is_dir():
+        raise InputError(f"cannot write {output.path}: folder {output.folder} does not exist")
+    check_folder(output.folder)
 
 
 def check_folder(folder: Path) -> None:
@@ -187,7 +184,8 @@ def write_atomically(path: Path, write) -> None:
     On any error or Ctrl-C the temporary file is removed, so no partial
     output is ever left under the final name.
     """
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".partial{path.suffix}")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
+                               suffix=f".partial{path.suffix}")
     os.close(fd)
     try:
         write(tmp)
@@ -211,11 +209,14 @@ def write_images(output: Output, images, frames: list[int], fps: float) -> None:
 
     if output.kind == "mp4":
         def write(tmp):
-            with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                    quality=8, pixelformat="yuv420p", macro_block_size=2,
-                                    ffmpeg_log_level="error") as movie:
+            movie = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
+                                       quality=8, pixelformat="yuv420p", macro_block_size=2,
+                                       ffmpeg_log_level="error")
+            try:
                 for image in images:
                     movie.append_data(image)
+            finally:  # also on errors: wait for ffmpeg, or it writes the file after we delete it
+                movie.close()
     elif output.kind == "gif":
         def write(tmp):
             from PIL import Image
@@ -279,13 +280,16 @@ def frame_values(run: Run, k: int, color_by: str):
 
 
 def color_range(run: Run, frames: list[int], color_by: str, sample: int = 20000):
-    """Colour range (lo, hi) fixed over the frames: 0.5th..99.5th percentile (speed from 0).
+    """Colour range (lo, hi) fixed over the frames: 0.5th..99.5th percentile (speed from 0),
+    widened to round numbers. Up to 64 frames spread over the selection are
+    read, up to about `sample` particles each.
 
     The failing frame of an unstable run is left out when there are others,
     so one blown-up step does not wash out the colours of the whole movie.
     """
     failed = run.status.get("failed_frame", -1)
     used = [k for k in frames if k != failed] or frames
+    used = [used[i] for i in np.unique(np.linspace(0, len(used) - 1, 64).round().astype(int))]
     lows, highs = [], []
     for k in used:
         _, values = frame_values(run, k, color_by)
@@ -302,7 +306,7 @@ def color_range(run: Run, frames: list[int], color_by: str, sample: int = 20000)
 
 
 def nice_range(lo: float, hi: float) -> tuple[float, float]:
-    """[lo, hi] widened to multiples of a round step (1, 2, 2.5 or 5 x 10^k), 3..6 steps."""
+    """[lo, hi] widened to multiples of a round step (1, 2, 2.5 or 5 x 10^k), at most 6 steps."""
     span = hi - lo
     for step in sorted(m * 10.0 ** e for e in range(int(np.floor(np.log10(span))) - 1,
                                                     int(np.floor(np.log10(span))) + 2)
@@ -408,93 +412,108 @@ def _floor_mesh(run: Run):
 
 # -- the fluid surface ----------------------------------------------------
 
-@functools.cache
-def _splat_kernel():
-    """Numba function adding each particle's Wendland C2 kernel onto grid nodes."""
-    import numba
-
-    @numba.njit(cache=True, fastmath=True)
-    def splat(points, volume, h, origin, dx, shape, field):
-        dim = points.shape[1]
-        norm = 7.0 / (np.pi * h**2) if dim == 2 else 21.0 / (2.0 * np.pi * h**3)
-        reach = int(np.ceil(h / dx))
-        nz = shape[2] if dim == 3 else 1
-        for p in range(points.shape[0]):
-            cell = np.empty(3, np.int64)
-            for a in range(dim):
-                cell[a] = int(np.floor((points[p, a] - origin[a]) / dx))
-            z_lo = max(cell[2] - reach, 0) if dim == 3 else 0
-            z_hi = min(cell[2] + reach + 1, nz) if dim == 3 else 1
-            for i in range(max(cell[0] - reach, 0), min(cell[0] + reach + 1, shape[0])):
-                ddx = origin[0] + i * dx - points[p, 0]
-                for j in range(max(cell[1] - reach, 0), min(cell[1] + reach + 1, shape[1])):
-                    ddy = origin[1] + j * dx - points[p, 1]
-                    for k in range(z_lo, z_hi):
-                        r2 = ddx * ddx + ddy * ddy
-                        if dim == 3:
-                            ddz = origin[2] + k * dx - points[p, 2]
-                            r2 += ddz * ddz
-                        q = np.sqrt(r2) / h
-                        if q < 1.0:
-                            field[i, j, k] += volume * norm * (1.0 - q) ** 4 * (1.0 + 4.0 * q)
-
-    return splat
+@jit
+def _splat(points, volume, h, origin, dx, shape, field):
+    """Add each particle's volume, spread with a Wendland C2 kernel of support h (m),
+    onto the grid nodes origin + (i, j, k) dx of field (shape = field.shape)."""
+    dim = points.shape[1]
+    norm = 7.0 / (np.pi * h**2) if dim == 2 else 21.0 / (2.0 * np.pi * h**3)
+    reach = int(np.ceil(h / dx))
+    nz = shape[2] if dim == 3 else 1
+    cell = np.zeros(3, np.int64)
+    for p in range(points.shape[0]):
+        for a in range(dim):
+            cell[a] = int(np.floor((points[p, a] - origin[a]) / dx))
+        z_lo = max(cell[2] - reach, 0) if dim == 3 else 0
+        z_hi = min(cell[2] + reach + 1, nz) if dim == 3 else 1
+        for i in range(max(cell[0] - reach, 0), min(cell[0] + reach + 1, shape[0])):
+            ddx = origin[0] + i * dx - points[p, 0]
+            for j in range(max(cell[1] - reach, 0), min(cell[1] + reach + 1, shape[1])):
+                ddy = origin[1] + j * dx - points[p, 1]
+                for k in range(z_lo, z_hi):
+                    r2 = ddx * ddx + ddy * ddy
+                    if dim == 3:
+                        ddz = origin[2] + k * dx - points[p, 2]
+                        r2 += ddz * ddz
+                    q = np.sqrt(r2) / h
+                    if q < 1.0:
+                        field[i, j, k] += volume * norm * (1.0 - q) ** 4 * (1.0 + 4.0 * q)
 
 
-def fluid_fraction_grid(positions, radius: float, h: float, dim: int, grid_spacing=None,
-                        max_cells: int | None = None):
+def fluid_fraction_grid(positions, radius: float, h: float, dim: int, volume=None,
+                        grid_spacing=None, max_cells: int | None = None):
     """pv.ImageData with point array 'fraction': the fluid volume fraction (about 1 inside).
 
-    Each particle carries its volume (2 radius)^dim, spread with a Wendland
-    kernel of support max(h, 3 grid spacings). The grid covers the particles'
-    bounding box padded by the support plus two cells, with spacing radius in
-    3D, radius / 2 in 2D (or grid_spacing, m), made coarser if it would exceed
-    max_cells nodes.
+    Each particle carries its volume (m^dim; default (2 radius)^dim), spread
+    with a Wendland kernel of support max(h, 3 particle spacings, 3 grid
+    spacings), the particle spacing being volume^(1/dim): wide enough to
+    smooth out the particle-scale noise of a moving fluid. The grid covers
+    the particles' bounding box padded by the support plus two cells, with
+    spacing max(radius, support / 4) in 3D, half that in 2D (or grid_spacing,
+    m), made coarser if it would exceed max_cells nodes.
     """
     import pyvista as pv
 
     pos = np.asarray(positions, dtype=np.float64)[:, :dim]
-    max_cells = max_cells or MAX_SURFACE_CELLS[dim]
-    dx = float(grid_spacing or (radius if dim == 3 else radius / 2))
-    support = max(h, 3 * dx)
-    lo, hi = pos.min(axis=0) - support - 2 * dx, pos.max(axis=0) + support + 2 * dx
-    cells = np.prod((hi - lo) / dx)
-    if cells > max_cells:
-        dx *= (cells / max_cells) ** (1.0 / dim)
-        support = max(h, 3 * dx)
-        lo, hi = pos.min(axis=0) - support - 2 * dx, pos.max(axis=0) + support + 2 * dx
+    volume = (2.0 * radius) ** dim if volume is None else float(volume)
+    reach = max(h, 3.0 * volume ** (1.0 / dim))
+    dx = float(grid_spacing or max(radius, reach / 4) / (1 if dim == 3 else 2))
+    cap = max_cells or MAX_SURFACE_CELLS[dim]
+    while True:  # the margin grows with dx, so a coarser grid may take a few tries
+        support = max(reach, 3 * dx)
+        counts = np.ceil((np.ptp(pos, axis=0) + 2 * support + 4 * dx) / dx).astype(np.int64) + 1
+        if np.prod(counts) <= cap:
+            break
+        dx *= 1.02 * (np.prod(counts) / cap) ** (1.0 / dim)
+    lo = pos.min(axis=0) - support - 2 * dx
     shape = np.ones(3, dtype=np.int64)
-    shape[:dim] = np.ceil((hi - lo) / dx).astype(np.int64) + 1
+    shape[:dim] = counts
     field = np.zeros(tuple(shape), dtype=np.float64)
     origin = np.zeros(3)
     origin[:dim] = lo
-    _splat_kernel()(pos, (2.0 * radius) ** dim, support, origin, dx, shape, field)
-    grid = pv.ImageData(dimensions=tuple(int(n) for n in shape), spacing=(dx, dx, dx), origin=origin)
+    _splat(pos, volume, support, origin, dx, shape, field)
+    grid = pv.ImageData(dimensions=tuple(int(n) for n in shape), spacing=(dx, dx, dx),
+                        origin=origin)
     grid.point_data["fraction"] = field.ravel(order="F")
     return grid
 
 
-def surface_mesh(positions, radius: float, h: float, dim: int, level: float = 0.5,
+def surface_mesh(positions, radius: float, h: float, dim: int, volume=None, level: float = 0.5,
                  smooth: bool = True, grid_spacing=None, max_cells: int | None = None):
     """The fluid surface of particles as pv.PolyData (m).
 
     3D: a closed triangle surface, the level set fraction = level of
-    fluid_fraction_grid (marching cubes / flying edges), Taubin-smoothed.
-    2D: the filled region fraction >= level, triangulated in the z = 0 plane.
-    positions (n, dim) m; radius m (particle radius); h m (kernel support).
+    fluid_fraction_grid (flying edges), Taubin-smoothed, with point normals.
+    2D: the filled region fraction >= level, triangulated in the z = 0 plane,
+    with the point array 'fraction'.
+    positions (n, dim) m; radius m (particle radius); h m (kernel support);
+    volume m^dim per particle (default (2 radius)^dim).
     """
     import pyvista as pv
 
     if len(positions) == 0:
         return pv.PolyData()
-    grid = fluid_fraction_grid(positions, radius, h, dim, grid_spacing, max_cells)
+    grid = fluid_fraction_grid(positions, radius, h, dim, volume, grid_spacing, max_cells)
     if dim == 2:
         fill = grid.clip_scalar(scalars="fraction", value=level, invert=False)
-        return fill.extract_surface(algorithm=None).clean()
+        return _polydata(fill).clean()
     mesh = grid.contour([level], scalars="fraction", method="flying_edges")
-    if smooth and mesh.n_points:
+    if mesh.n_cells == 0:
+        return pv.PolyData()
+    if smooth:
         mesh = mesh.smooth_taubin(n_iter=20, pass_band=0.05)
     return mesh.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+
+
+def _polydata(dataset):
+    """The outer surface of any VTK dataset as pv.PolyData (same in every pyvista version)."""
+    import pyvista as pv
+    from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
+
+    geometry = vtkGeometryFilter()
+    geometry.SetInputData(dataset)
+    geometry.Update()
+    return pv.wrap(geometry.GetOutput())
 
 
 # -- the renderer ---------------------------------------------------------
@@ -504,7 +523,7 @@ class FrameRenderer:
 
     def __init__(self, run: Run, *, color_by="speed", clim=None, size=(1280, 720),
                  camera=None, surface=False):
-        _choose_headless_window()
+        _prepare_offscreen_gl()
         import pyvista as pv
 
         self.run, self.color_by, self.surface = run, color_by, surface
@@ -523,28 +542,32 @@ class FrameRenderer:
         self.clock = self.plotter.add_text("t", position=(0.02, 0.93), viewport=True,
                                            font_size=13, color="black")
         _use_font(self.clock.GetTextProperty())
+        self.time_decimals = _time_decimals(run.times)
         self._place_camera(camera)
 
     def _draw_walls(self) -> None:
         run, p = self.run, self.plotter
         walls = _box_mesh(run.domain_lo, run.domain_hi, run.dim)
+        supersampled = self.surface and run.dim == 2  # thins lines: draw them wider
         p.add_mesh(walls.outline() if run.dim == 3 else walls.extract_all_edges(),
-                   color="#40464d", line_width=2, lighting=False)
+                   color=LINE_COLOR, line_width=3 if supersampled else 2, lighting=False)
         if run.dim == 3:
             p.add_mesh(_floor_mesh(run), color=FLOOR_COLOR, ambient=0.7, diffuse=0.3)
         for lo, hi in run.obstacles:
             if run.dim == 3:
-                p.add_mesh(_box_mesh(lo, hi, 3), color="#9aa3ad", opacity=0.45, show_edges=True,
-                           edge_color="#40464d", line_width=1)
+                p.add_mesh(_box_mesh(lo, hi, 3), color=OBSTACLE_COLOR, opacity=0.45,
+                           show_edges=True, edge_color=LINE_COLOR, line_width=1)
             else:  # a filled rectangle just behind the particles
                 depth = -4.0 * run.particle_radius
-                p.add_mesh(_box_mesh(lo, hi, 2, z=depth), color="#9aa3ad", show_edges=True,
-                           edge_color="#40464d", lighting=False)
+                p.add_mesh(_box_mesh(lo, hi, 2, z=depth), color=OBSTACLE_COLOR,
+                           show_edges=True, edge_color=LINE_COLOR, lighting=False)
 
     def _add_particle_actor(self, clim) -> None:
         import pyvista as pv
 
         colored = self.color_by != "none"
+        if colored and clim is None:
+            clim = color_range(self.run, list(range(self.run.n_frames)), self.color_by)
         # one placeholder point until the first draw (VTK needs data to set up colours)
         self.fluid.copy_from(pv.PolyData(np.zeros((1, 3))))
         if colored:
@@ -577,7 +600,7 @@ class FrameRenderer:
         else:  # a filled region, darker towards its edge
             self.fluid.copy_from(pv.PolyData(np.zeros((1, 3))))
             self.fluid.point_data["fraction"] = [1.0]
-            self.plotter.add_mesh(self.fluid, scalars="fraction", clim=(0.5, 0.8),
+            self.plotter.add_mesh(self.fluid, scalars="fraction", clim=(0.5, 0.65),
                                   cmap=[SURFACE_EDGE_COLOR, SURFACE_COLOR], lighting=False,
                                   show_scalar_bar=False)
             self.plotter.enable_anti_aliasing("ssaa")
@@ -613,7 +636,8 @@ class FrameRenderer:
         for _ in range(3):  # perspective makes one step approximate
             view = np.array([_world_to_view(renderer, c) for c in corners])
             lo, hi = view.min(axis=0), view.max(axis=0)
-            camera.Zoom(min((x1 - x0) / max(hi[0] - lo[0], 1e-9), (y1 - y0) / max(hi[1] - lo[1], 1e-9)))
+            size = np.maximum(hi - lo, 1e-9)
+            camera.Zoom(min((x1 - x0) / size[0], (y1 - y0) / size[1]))
             view = np.array([_world_to_view(renderer, c) for c in corners])
             mid = (view.min(axis=0) + view.max(axis=0)) / 2
             wx, wy = camera.GetWindowCenter()
@@ -627,19 +651,30 @@ class FrameRenderer:
         run = self.run
         points, values = frame_values(run, k, "none" if self.surface else self.color_by)
         if self.surface:
-            new = surface_mesh(points, run.particle_radius, run.smoothing_length, run.dim)
+            new = surface_mesh(points[:, : run.dim], run.particle_radius, run.smoothing_length,
+                               run.dim, volume=run.particle_volume)
         else:
             new = pv.PolyData(points)
             if self.lookup_table is not None and len(values):
-                new.point_data["__rgba__"] = np.round(self.lookup_table(values) * 255).astype(np.uint8)
+                rgba = np.round(self.lookup_table(values) * 255).astype(np.uint8)
+                new.point_data["__rgba__"] = rgba
         self.fluid.copy_from(new, deep=False)
-        self.clock.SetInput(f"t = {run.times[k]:.3f} s")
+        self.clock.SetInput(f"t = {run.times[k]:.{self.time_decimals}f} s")
         self.plotter.renderer.reset_camera_clipping_range()
         self.plotter.render()
         return self.plotter.screenshot(return_img=True)
 
     def close(self) -> None:
         self.plotter.close()
+
+
+def _time_decimals(times) -> int:
+    """Decimals that tell frames apart: 3 (ms), more for finer frame intervals."""
+    steps = np.diff(times)
+    steps = steps[steps > 0]
+    if not len(steps):
+        return 3
+    return int(np.clip(np.ceil(-np.log10(np.min(steps)) - 1e-9), 3, 9))
 
 
 def _use_font(*text_properties) -> None:
@@ -664,10 +699,38 @@ def _world_to_view(renderer, point) -> tuple[float, float]:
     return x, y
 
 
-def _choose_headless_window() -> None:
-    """Without a display, ask VTK for its EGL window (no X warnings), unless the user chose."""
-    if not os.environ.get("DISPLAY") and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ:
-        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+# VTK off-screen windows and the shared library each one loads
+_OFFSCREEN_LIBRARIES = {"vtkEGLRenderWindow": ("EGL", "libEGL.so.1"),
+                        "vtkOSOpenGLRenderWindow": ("OSMesa", "libOSMesa.so.8")}
+
+
+def _prepare_offscreen_gl() -> None:
+    """Without a display, use VTK's EGL window (unless the user chose one), and check
+    its library is installed: VTK crashes without it instead of saying so."""
+    if os.environ.get("DISPLAY"):
+        return
+    window = os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    if window in _OFFSCREEN_LIBRARIES and not _loadable(*_OFFSCREEN_LIBRARIES[window]):
+        name, soname = _OFFSCREEN_LIBRARIES[window]
+        raise SphsimError(
+            f"cannot render off-screen: {soname} ({name}) is not installed; on Debian or Ubuntu "
+            "install libegl1 libgl1-mesa-dri, or libosmesa6 and set "
+            "VTK_DEFAULT_OPENGL_WINDOW=vtkOSOpenGLRenderWindow (see docs/render.md)"
+        )
+
+
+def _loadable(name: str, soname: str) -> bool:
+    import ctypes
+    import ctypes.util
+
+    for candidate in (soname, ctypes.util.find_library(name)):
+        if candidate:
+            try:
+                ctypes.CDLL(candidate)
+                return True
+            except OSError:
+                pass
+    return False
 
 
 # -- render() -------------------------------------------------------------
@@ -684,11 +747,12 @@ def _report_run_state(run: Run) -> None:
     state = run.status_state
     if state == "complete":
         return
-    have = f"rendering the {run.n_frames} frames it has"
+    have = f"rendering the {run.n_frames} frame{'' if run.n_frames == 1 else 's'} it has"
     if state == "unstable":
         failed = run.status.get("failed_frame", -1)
         where = f" at frame {failed}" if failed >= 0 else ""
-        note(f"the run went unstable{where} (t = {run.status.get('time', float('nan')):.4g} s); {have}")
+        t = run.status.get("time", float("nan"))
+        note(f"the run went unstable{where} (t = {t:.4g} s); {have}")
     elif state == "running":
         note(f"the run has not finished (still being written, or its process was killed); {have}")
     else:
@@ -717,7 +781,7 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
         clim = parse_clim(clim)
     camera = parse_camera(camera) if isinstance(camera, str) or camera is None else camera
     with open_run(path) as run:
-        check_color_by(run, color_by)
+        check_color_by(run, "none" if surface else color_by)
         check_camera(run, camera)
         if still is not None and frames is not None:
             raise InputError("give either --still or --frames, not both")
@@ -728,12 +792,16 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
                 f"{output.path} is one image but {len(selected)} frames are selected: "
                 "use --still T, a single frame (--frames 7), or a folder for PNG frames"
             )
+        check_output(output)
+        _prepare_offscreen_gl()
         if output.kind == "mp4":
             size = (size[0] + size[0] % 2, size[1] + size[1] % 2)
         if progress:
             _report_run_state(run)
         if clim is None and color_by != "none" and not surface:
-            clim = color_range(run, selected, color_by)
+            # one picture: colours as in a movie of the whole run, so stills compare
+            span = selected if len(selected) > 1 else list(range(run.n_frames))
+            clim = color_range(run, span, color_by)
         renderer = FrameRenderer(run, color_by=color_by, clim=clim, size=size,
                                  camera=camera, surface=surface)
         try:
@@ -772,22 +840,23 @@ def progress_bar(frames, enabled: bool, desc: str = "render"):
 
 @click.command("render")
 @click.argument("path")
-@click.option("--out", "-o", help="out.mp4, out.gif, a folder DIR/ for PNG frames, or a .png "
+@click.option("--out", "-o", metavar="PATH", help="out.mp4, out.gif, a folder DIR/ for PNG frames, or a .png "
               "with --still [default: the input's name with .mp4]")
-@click.option("--frames", help="frames to render: all, 7, 0..10, 0..100:5, 20.., 1,4,9 [all]")
+@click.option("--frames", metavar="SEL", help="frames to render: all, 7, 0..10, 0..100:5, 20.., 1,4,9 [all]")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
-              help="keep every N-th selected frame")
-@click.option("--fps", type=click.FloatRange(min=0.1, max=240), help="frames per second "
+              metavar="N", help="keep every N-th selected frame")
+@click.option("--fps", type=click.FloatRange(min=0.1, max=240), metavar="F", help="frames per second "
               "[default: real time, within 1..60]")
 @click.option("--color-by", type=click.Choice(COLOR_QUANTITIES), default="speed",
               show_default=True, help="particle colour")
-@click.option("--clim", help="colour range MIN,MAX in the quantity's units "
-              "[default: fixed over the frames rendered]")
-@click.option("--size", default="1280x720", show_default=True, help="image size WxH in pixels")
-@click.option("--camera", help=f"{', '.join(CAMERA_PRESETS)} (3D; default iso), or "
+@click.option("--clim", metavar="MIN,MAX", help="colour range MIN,MAX in the quantity's units "
+              "[default: fixed over the frames rendered; the whole run for one picture]")
+@click.option("--size", default="1280x720", metavar="WxH", show_default=True, help="image size WxH in pixels")
+@click.option("--camera", metavar="VIEW", help=f"{', '.join(CAMERA_PRESETS)} (3D; default iso), or "
               "'px,py,pz;fx,fy,fz;ux,uy,uz' (position; focal point; view up, m)")
 @click.option("--surface", is_flag=True, help="draw the fluid surface instead of particles")
-@click.option("--still", type=float, metavar="T", help="one PNG of the frame nearest scene time T (s)")
+@click.option("--still", type=float, metavar="T",
+              help="one PNG of the frame nearest scene time T (s)")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar or notes")
 @reports_errors
 def render_command(path, out, frames, every, fps, color_by, clim, size, camera, surface, still,

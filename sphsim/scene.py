@@ -16,7 +16,8 @@ from typing import Any
 
 from .errors import SceneError
 from .kernels import lattice_sum
-from .params import ARRAY_TABLES, AUTO, BY_NAME, FIELDS, REQUIRED, SINGLE_TABLES, Param, table_params
+from .params import (ARRAY_TABLES, AUTO, BY_NAME, FIELDS, PARAMS, REQUIRED, SINGLE_TABLES, Param,
+                     table_params)
 
 BUILTIN_DAMBREAK = "dambreak.toml"
 
@@ -90,7 +91,13 @@ def parse_scene(text: str, source: str = "<scene>", overrides: list[str] | None 
     overrides = list(overrides or [])
     for ov in overrides:
         _apply_override(raw, ov, source)
-    scene = _validate(raw, text, source)
+    try:
+        scene = _validate(raw, text, source)
+    except SceneError as e:
+        if not overrides:
+            raise
+        # the value at fault may come from the command line, not the file: say so
+        raise SceneError(f"{e} (with --set {' --set '.join(overrides)})") from None
     scene.overrides = overrides
     return scene
 
@@ -121,6 +128,9 @@ def _apply_override(raw: dict, ov: str, source: str) -> None:
     elif len(parts) == 3 and parts[0] in ARRAY_TABLES:
         table, idx, key = parts
         items = raw.get(table, [])
+        if not isinstance(items, list):
+            raise SceneError(f"{where}: [{table}] in {source} must be written [[{table}]] (it may "
+                             "repeat)")
         if not idx.isdigit() or int(idx) >= len(items):
             raise SceneError(f"{where}: the scene has {len(items)} [[{table}]] entries; "
                              f"use an index 0..{max(len(items) - 1, 0)}")
@@ -235,6 +245,14 @@ def _read_table(items: dict, table: str, dim: int, source: str, where: str) -> d
 
 def _validate(raw: dict, text: str, source: str) -> Scene:
     for table in raw:
+        item = raw[table]
+        is_table = isinstance(item, dict) or (isinstance(item, list) and item and
+                                              all(isinstance(x, dict) for x in item))
+        if table not in SINGLE_TABLES + ARRAY_TABLES and not is_table:
+            homes = [p.table for p in PARAMS if p.key == table]
+            raise _fail(source, table, "is a key outside any table; put it under its table " +
+                        (f"header: [{homes[0]}]" if homes else
+                         f"header, one of: {', '.join(SINGLE_TABLES + ARRAY_TABLES)}"))
         if table not in SINGLE_TABLES + ARRAY_TABLES:
             hint = difflib.get_close_matches(table, SINGLE_TABLES + ARRAY_TABLES, n=1)
             raise _fail(source, f"[{table}]", "unknown table" +
@@ -322,7 +340,8 @@ def _resolve(sc: Scene) -> None:
                            f"{b['hi'][a]:g} m, domain {lo[a]:g}..{hi[a]:g} m; move or shrink it")
             if b["hi"][a] - b["lo"][a] < s * (1 - 1e-9):
                 raise fail(where, f"is thinner than the spacing on axis {a} "
-                           f"({b['hi'][a] - b['lo'][a]:g} m < {s:g} m) and holds no particles")
+                           f"({b['hi'][a] - b['lo'][a]:g} m < {s:g} m) and holds no particles; "
+                           "make it at least one spacing thick")
         for j, ob in enumerate(sc.obstacles):
             if _box_overlap(b["lo"], b["hi"], ob["lo"], ob["hi"]):
                 raise fail(where, f"overlaps obstacle #{j}; particles cannot start inside an "
@@ -331,7 +350,8 @@ def _resolve(sc: Scene) -> None:
         where = f"[[emitter]] #{i}"
         n = math.sqrt(sum(x * x for x in e["direction"]))
         if n == 0:
-            raise fail(f"{where} direction", "must not be the zero vector")
+            raise fail(f"{where} direction", "must not be the zero vector; give the direction "
+                       "of the stream, e.g. [1.0, 0.0" + ", 0.0" * (dim - 2) + "]")
         e["direction"] = [x / n for x in e["direction"]]
         p = e["position"]
         if any(p[a] - e["radius"] < lo[a] or p[a] + e["radius"] > hi[a] for a in range(dim)):
@@ -348,6 +368,15 @@ def _resolve(sc: Scene) -> None:
     if not sc.blocks and not sc.emitters:
         raise fail("", "the scene has no particles: add a [[block]] (a box of fluid) or an "
                    "[[emitter]] (a stream)")
+    if not sc.blocks:
+        from .particles import Emitter  # particles imports this module
+
+        duration = v["time.duration"]
+        if all(Emitter(e, s).capacity(duration) == 0 or e["start"] >= duration for e in sc.emitters):
+            raise fail("[[emitter]]", "the scene has no particles: there is no [[block]] and no "
+                       f"emitter emits before the run ends (time.duration = {duration:g} s); start "
+                       "an emitter earlier (start), raise its max_particles above one nozzle "
+                       "layer, or add a [[block]]")
 
     # equation of state and sound speed
     g = math.sqrt(sum(x * x for x in v["gravity.g"]))
@@ -378,8 +407,11 @@ def _resolve(sc: Scene) -> None:
         v["eos.k"] = v["eos.sound_speed"] ** 2
     vm = v["viscosity.model"]
     if vm != "mueller" and v["viscosity.epsilon"] != 0:
-        raise fail("[viscosity] epsilon", "is used only with model = 'mueller'")
+        raise fail("[viscosity] epsilon", "is used only with model = 'mueller'; set that model "
+                   "or remove epsilon")
     if vm != "morris" and v["viscosity.nu"] != 0:
-        raise fail("[viscosity] nu", "is used only with model = 'morris'")
+        raise fail("[viscosity] nu", "is used only with model = 'morris'; set that model or "
+                   "remove nu")
     if v["time.dt_min"] > v["time.dt_max"]:
-        raise fail("[time] dt_min", "must not exceed dt_max")
+        raise fail("[time] dt_min", f"{v['time.dt_min']:g} s must not exceed dt_max = "
+                   f"{v['time.dt_max']:g} s; lower dt_min or raise dt_max")

@@ -8,6 +8,7 @@ every output interval, and stops loudly if the stability watch fires.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -31,6 +32,40 @@ class DtLimits:
         return min(self.sound, self.force, self.viscosity)
 
 
+def check_size(sc: Scene) -> int:
+    """Refuse, as bad input and before allocating anything, a scene with more
+    particles than the solver can index (2^28) or this machine's memory can hold.
+    Returns the largest particle count (blocks plus emitter capacity)."""
+    from .errors import SceneError
+
+    s, dim = sc["fluid.spacing"], sc.dim
+    count = 0
+    for b in sc.blocks:
+        k = 1
+        for a0, a1 in zip(b["lo"], b["hi"]):
+            k *= math.floor((a1 - a0) / s + 1e-9)
+        count += k
+    for e in sc.emitters:
+        layer = (2 * math.floor(e["radius"] / s + 1e-9) + 1) ** (dim - 1)  # nozzle lattice
+        count += max(layer, e["max_particles"])
+    item = np.dtype(sc["scene.precision"]).itemsize
+    lat = lattice_neighbours(dim, sc["fluid.h_ratio"])
+    per = (5 * dim + 2) * item + 16 + 1 + 12 + 4 * (int(1.5 * lat) + 8) + 8  # Stepper arrays
+    need = count * per
+    try:
+        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        mem = 0
+    if count > L.MAX_PARTICLES or (mem and need > mem):
+        limit = (f"the solver's limit of {L.MAX_PARTICLES:,}" if count > L.MAX_PARTICLES else
+                 f"this machine's {mem / 2**30:.1f} GiB of memory (it would need "
+                 f"{need / 2**30:.3g} GiB)")
+        raise SceneError(f"{sc.source}: the scene would hold {count:.4g} particles, more than "
+                         f"{limit}; use a coarser fluid.spacing (now {s:g} m) or smaller blocks "
+                         "and emitters")
+    return count
+
+
 class Simulation:
     def __init__(self, scene: Scene, phased: bool = False):
         self.scene = sc = scene
@@ -44,6 +79,7 @@ class Simulation:
         nu = sc["viscosity.nu"] if sc["viscosity.model"] == "morris" else (
             sc["viscosity.epsilon"] / sc["fluid.rest_density"])
         self.nu_est = nu
+        check_size(sc)
         pos, vel = initial_particles(sc)
         self.emitters = [Emitter(e, sc["fluid.spacing"]) for e in sc.emitters]
         cap = pos.shape[1] + sum(e.capacity(sc["time.duration"]) for e in self.emitters)

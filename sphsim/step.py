@@ -116,7 +116,7 @@ class Stepper:
             kmax = dens(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr, self.nn,
                         self.rho, self.prs)
             self.kmax = kmax
-            if kmax <= self.nbr.shape[1]:
+            if kmax < self.nbr.shape[1]:  # full is too full: the pass writes one slot past the end
                 return
             # more neighbours than the list holds (a compressed state): grow and redo
             self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)

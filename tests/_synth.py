@@ -131,3 +131,14 @@ def unstable_run(path, n_frames=3, **kw):
     """A 2D block whose status says the run went unstable at its last frame."""
     return block_2d(path, n_frames=n_frames, state="unstable",
                     failed_frame=n_frames - 1, **kw)
+
+
+def column_3d(path, spacing=0.01, n_frames=20, seed=0, **kw):
+    """A 0.40 x 0.63 x 0.40 m water column in a 1.6 x 0.8 x 0.4 m tank, moving along x:
+    100,800 particles at the default 1 cm spacing (the render timing in docs/render.md)."""
+    pos = lattice([0, 0, 0], [0.40, 0.63, 0.40], spacing)
+    rng = np.random.default_rng(seed)
+    frames = [{"position": pos + rng.normal(0, spacing / 10, pos.shape) + [0.02 * k, 0, 0],
+               "velocity": rng.normal(0, 1, pos.shape)} for k in range(n_frames)]
+    return write_run(path, frames, dim=3, spacing=spacing, domain=([0, 0, 0], [1.6, 0.8, 0.4]),
+                     gravity=(0, -9.81, 0), **kw)

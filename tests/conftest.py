@@ -7,6 +7,10 @@
   tests share compiled passes with the shipped-scene tests.
 - `write_scene(path, tables)`: write a scene file, returns its path.
 - `cli`: run `sphsim ...` in-process (click CliRunner); restores the numba thread count.
+- `read_frames(path)`: every complete frame of an output file, read with plain h5py.
+- `one_thread`: numba on one thread for a module (results do not depend on the thread
+  count, and on a busy 2-core machine each parallel region of a tiny test scene costs
+  milliseconds of thread wake-up); use `pytestmark = pytest.mark.usefixtures("one_thread")`.
 
 Compile time dominates the suite: every distinct set of scene choices (dimension,
 kernels, EOS, viscosity, walls, periodic axes, obstacles, precision) compiles new
@@ -96,6 +100,16 @@ def in_tmp(tmp_path, monkeypatch):
     return tmp_path
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(threads)
+
+
 @pytest.fixture
 def cli():
     """cli(*args) runs `sphsim args...` in-process and returns the click Result
@@ -110,11 +124,54 @@ def cli():
 
     def invoke(*args):
         try:
-            return runner.invoke(group, [str(a) for a in args], catch_exceptions=True)
+            return runner.invoke(group, [str(a) for a in args], prog_name="sphsim", catch_exceptions=True)
         finally:
             numba.set_num_threads(threads)  # --threads must not leak into other tests
 
     return invoke
+
+
+def read_frames(path) -> list[dict]:
+    """Every complete frame of a sphsim output file: dicts with "time", "step" and the
+    stored particle fields (numpy arrays). Opened in SWMR mode, so a file being written
+    (or left by a killed run) reads too."""
+    import h5py
+
+    with h5py.File(path, "r", swmr=True) as f:
+        fr = f["frames"]
+        n = min(fr[k].shape[0] for k in ("time", "step", "offset", "count"))
+        out = []
+        for k in range(n):
+            a, c = int(fr["offset"][k]), int(fr["count"][k])
+            d = {"time": float(fr["time"][k]), "step": int(fr["step"][k])}
+            for name in f["particles"]:
+                ds = f["particles"][name]
+                if ds.shape[0] < a + c:  # rows not all written yet: not a complete frame
+                    return out
+                d[name] = ds[a:a + c]
+            out.append(d)
+        return out
+
+
+def assert_same_frames(got: list[dict], want: list[dict]) -> None:
+    """Bit-for-bit equality of frames (time, step and every field)."""
+    import numpy as np
+
+    assert len(got) == len(want), f"{len(got)} frames, expected {len(want)}"
+    for k, (a, b) in enumerate(zip(got, want)):
+        assert a.keys() == b.keys(), f"frame {k}: fields {sorted(a)} vs {sorted(b)}"
+        for name in a:
+            x, y = np.asarray(a[name]), np.asarray(b[name])
+            same = x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+            assert same, f"frame {k}: {name} differs"
+
+
+def status_of(path) -> dict:
+    """The /status JSON of an output file."""
+    import h5py
+
+    with h5py.File(path, "r", swmr=True) as f:
+        return json.loads(bytes(f["status"][()]).decode().strip())
 
 
 def sphsim_command() -> list[str]:

@@ -17,9 +17,11 @@ import pytest
 
 from sphsim import kernels
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "mueller2003_kernel_constants.csv"
-if not REFERENCE.exists():  # the reference lives next to the checkout
-    REFERENCE = Path("/work/shared/reference/mueller2003_kernel_constants.csv")
+# the reference lives next to the checkout (../shared/reference); tests/data holds a copy
+# so the suite also runs from a checkout without it
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "reference" / "mueller2003_kernel_constants.csv"
+COPY = Path(__file__).resolve().parent / "data" / "mueller2003_kernel_constants.csv"
+REFERENCE = SHARED if SHARED.exists() else COPY
 
 HS = (0.037, 0.4, 1.0, 2.5)  # support radii [m]: the constants must scale correctly with h
 
@@ -54,6 +56,11 @@ def reference_constant(kernel, quantity, dim, h):
             expr = row["constant_C"].split("[")[0].split(";")[0].strip()
             return eval(expr.replace("^", "**"), {"pi": math.pi, "h": h})  # noqa: S307 - our own file
     raise KeyError((kernel, quantity, dim))
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="no ../shared/reference next to this checkout")
+def test_the_copy_of_the_reference_table_is_current():
+    assert COPY.read_bytes() == SHARED.read_bytes()
 
 
 # package constant name -> (kernel, quantity) per dim in the reference table
@@ -216,3 +223,31 @@ def test_jitted_kernels_agree_with_their_python_source():
             kernels.w_poly6.py_func(r * r, h * h, c["poly6"]), rel=1e-14)
         assert kernels.g_spiky(r, h, c["spiky"]) == pytest.approx(
             kernels.g_spiky.py_func(r, h, c["spiky"]), rel=1e-14)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("h", HS)
+@pytest.mark.parametrize("kernel", ["poly6", "paper16"])
+def test_density_kernel_gradients_match_finite_differences(kernel, dim, h):
+    # kernel.gradient = "density": |grad W| = -dW/dr of the density kernel itself
+    c = kernels.constants(dim, h)["poly6"]
+    if kernel == "poly6":
+        def w(r):
+            return kernels.w_poly6.py_func(r * r, h * h, c)
+
+        def g(r):
+            return kernels.g_poly6.py_func(r, h * h, c)
+    else:
+        def w(r):
+            return kernels.w_paper16.py_func(r * r, h**1.6, c)
+
+        def g(r):
+            return kernels.g_paper16.py_func(r, h**1.6, c)
+
+    d = 1e-6 * h
+    peak = max(abs(g(r)) for r in np.linspace(0.01, 0.99, 99) * h)
+    for r in np.linspace(0.02, 0.98, 25) * h:
+        fd = -(w(r + d) - w(r - d)) / (2 * d)
+        # truncation d^2 |W'''| and rounding eps |W| / d: below 1e-7 of the gradient's scale
+        assert g(r) == pytest.approx(fd, rel=1e-6, abs=1e-7 * peak)
+    assert g(h) == pytest.approx(0.0, abs=1e-12 * peak)

@@ -10,9 +10,9 @@ from click.testing import CliRunner
 
 from sphsim.errors import InputError
 from sphsim.reader import open_run
-from sphsim.render import (FrameRenderer, color_range, nice_range, parse_camera, parse_clim,
-                           parse_size, plan_output, quantity_title, render, render_command,
-                           surface_mesh, view_axes)
+from sphsim.render import (FrameRenderer, color_range, fluid_fraction_grid, nice_range,
+                           parse_camera, parse_clim, parse_size, plan_output, quantity_title,
+                           render, render_command, surface_mesh, view_axes)
 
 try:
     from . import _synth
@@ -37,6 +37,11 @@ def runs(tmp_path_factory):
 
 def invoke(*args):
     return CliRunner().invoke(render_command, [str(a) for a in args])
+
+
+def movie_frames(path) -> int:
+    with imageio.get_reader(path) as reader:
+        return reader.count_frames()
 
 
 def water_pixels(image):
@@ -152,9 +157,9 @@ def test_mp4_has_one_picture_per_frame(runs, tmp_path):
     out = tmp_path / "movie.mp4"
     result = invoke(runs["emitter"], "--out", out, "--size", SMALL, "-q")  # 0 particles at first
     assert result.exit_code == 0, result.output
-    reader = imageio.get_reader(out)
-    assert reader.count_frames() == 4
-    assert reader.get_meta_data()["fps"] == pytest.approx(20)  # frames 0.05 s apart: real time
+    with imageio.get_reader(out) as reader:
+        assert reader.count_frames() == 4
+        assert reader.get_meta_data()["fps"] == pytest.approx(20)  # 0.05 s apart: real time
     assert not [p for p in os.listdir(tmp_path) if "partial" in p]
 
 
@@ -162,7 +167,7 @@ def test_default_output_is_an_mp4_next_to_the_input(tmp_path):
     path = _synth.block_2d(tmp_path / "out.h5", n_frames=2)
     written = render(path, size=(320, 180), progress=False)
     assert written == tmp_path / "out.mp4"
-    assert imageio.get_reader(written).count_frames() == 2
+    assert movie_frames(written) == 2
 
 
 def test_gif_and_every(runs, tmp_path):
@@ -184,7 +189,7 @@ def test_a_run_that_went_unstable_renders_with_a_note(runs, tmp_path):
     result = invoke(runs["unstable"], "--out", out, "--size", SMALL)
     assert result.exit_code == 0, result.output
     assert "went unstable at frame 2" in result.stderr
-    assert imageio.get_reader(out).count_frames() == 3
+    assert movie_frames(out) == 3
 
 
 def test_ctrl_c_leaves_no_movie_behind(runs, tmp_path, monkeypatch):
@@ -211,9 +216,10 @@ def test_surface_of_a_resting_block_is_closed_and_fits_it(runs):
     assert mesh.n_cells > 100
     assert mesh.n_open_edges == 0
     assert mesh.is_manifold
-    # the block of particle volumes is [0, 0.5] x [0, 0.3] x [0, 0.5]
+    # the block of particle volumes is [0, 0.5] x [0, 0.3] x [0, 0.5]; the kernel
+    # (3 particle spacings) rounds its edges and corners a little
     np.testing.assert_allclose(mesh.bounds, [0, 0.5, 0, 0.3, 0, 0.5], atol=0.02)
-    assert mesh.volume == pytest.approx(0.5 * 0.3 * 0.5, rel=0.08)
+    assert mesh.volume == pytest.approx(0.5 * 0.3 * 0.5, rel=0.12)
 
 
 def test_surface_of_a_2d_block_fills_it(runs):
@@ -226,8 +232,15 @@ def test_surface_of_a_2d_block_fills_it(runs):
 
 def test_surface_grid_is_capped():
     pos = _synth.lattice([0, 0, 0], [1, 1, 1], 0.05)
-    mesh = surface_mesh(pos, radius=0.001, h=0.1, dim=3, max_cells=50_000)
+    grid = fluid_fraction_grid(pos, radius=0.025, h=0.1, dim=3, max_cells=50_000)
+    assert 25_000 < grid.n_points <= 50_000
+    assert grid.point_data["fraction"].max() == pytest.approx(1.0, abs=0.05)
+    mesh = surface_mesh(pos, radius=0.025, h=0.1, dim=3, max_cells=50_000)
     assert mesh.n_open_edges == 0 and mesh.n_cells > 0
+
+
+def test_no_surface_from_no_particles():
+    assert surface_mesh(np.zeros((0, 3)), radius=0.01, h=0.04, dim=3).n_cells == 0
 
 
 # -- option parsing ---------------------------------------------------------
@@ -282,8 +295,9 @@ def test_a_missing_file(tmp_path):
     assert_clean_failure(invoke(tmp_path / "nope.h5"), "does not exist")
 
 
-def test_frames_outside_the_run(runs, tmp_path):
-    result = invoke(runs["block3d"], "--frames", "0..40", "--out", tmp_path / "m.mp4")
+@pytest.mark.parametrize("out", ["m.mp4", "pngs/"])
+def test_frames_outside_the_run(runs, tmp_path, out):
+    result = invoke(runs["block3d"], "--frames", "0..40", "--out", f"{tmp_path}/{out}")
     assert_clean_failure(result, "frame 40 is outside the run: it has 3 frames (0..2)")
     assert os.listdir(tmp_path) == []
 
@@ -318,6 +332,17 @@ def test_read_only_folder(runs, tmp_path):
 def test_bad_options(runs, tmp_path, monkeypatch, args, words):
     monkeypatch.chdir(tmp_path)
     assert_clean_failure(invoke(runs["block3d"], *args), words)
+    assert os.listdir(tmp_path) == []
+
+
+def test_missing_gl_library_is_a_clear_error(runs, tmp_path, monkeypatch):
+    import sphsim.render
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setattr(sphsim.render, "_loadable", lambda name, soname: False)
+    result = invoke(runs["block3d"], "--out", tmp_path / "m.mp4")
+    assert result.exit_code == 1
+    assert result.stderr.startswith("sphsim: error: cannot render off-screen: libEGL.so.1")
     assert os.listdir(tmp_path) == []
 
 

@@ -1,0 +1,89 @@
+"""Side-by-side speed of sphsim at several git revisions, in one run.
+
+    python benchmarks/compare_revisions.py REV [REV ...] [--particles 10000] [--steps 200]
+        [--threads 2] [--rounds 3]
+
+Each revision is checked out into a temporary git worktree and the same
+workload (the built-in dam break resized to --particles, warm JIT cache,
+--steps timed steps after 20 warm-up steps) runs in a fresh process per
+revision, round-robin for --rounds rounds, so machine noise hits every
+revision alike. Prints the median ms/step of each and its ratio to the first.
+Used for the log in benchmarks/PERF_LOG.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+WORKLOAD = r"""
+import json, sys, time
+import numba
+from sphsim.scene import load_scene
+from sphsim.simulation import Simulation
+n, steps, threads = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+numba.set_num_threads(threads)
+s = 0.2
+nx = max(2, round((n / 1.25) ** (1 / 3)))
+ny, nz = round(1.25 * nx), nx
+ov = [f"block.0.hi=[{nx*s},{ny*s},{nz*s}]", f"domain.hi=[{3*nx*s},{1.6*ny*s},{nz*s}]",
+      "time.duration=100"]
+sim = Simulation(load_scene(None, ov))
+sim.run(max_steps=20)
+t0 = time.perf_counter()
+sim.run(max_steps=steps)
+print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
+"""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("revs", nargs="+")
+    ap.add_argument("--particles", type=int, default=10000)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
+    a = ap.parse_args()
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp(prefix="sphsim-revs-"))
+    trees = {}
+    for rev in a.revs:
+        wt = tmp / rev.replace("/", "_")
+        subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(wt), rev],
+                       check=True, capture_output=True)
+        trees[rev] = wt
+    times: dict[str, list[float]] = {r: [] for r in a.revs}
+    try:
+        for rnd in range(a.rounds + 1):  # round 0 fills each revision's JIT cache
+            for rev, wt in trees.items():
+                env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(tmp / "cache"))
+                out = subprocess.run([sys.executable, "-c", WORKLOAD, str(a.particles), str(a.steps),
+                                      str(a.threads)], env=env, capture_output=True, text=True)
+                if out.returncode:
+                    print(f"{rev}: failed\n{out.stderr[-2000:]}")
+                    return 1
+                res = json.loads(out.stdout.strip().splitlines()[-1])
+                if rnd:
+                    times[rev].append(res["ms"])
+        base = statistics.median(times[a.revs[0]])
+        print(f"{'revision':14s} {'ms/step (median)':>17s} {'runs':>24s} {'vs first':>9s}")
+        for rev in a.revs:
+            med = statistics.median(times[rev])
+            runs = ", ".join(f"{t:.2f}" for t in times[rev])
+            print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.2f}x")
+        print(f"particles {res['n']}, threads {a.threads}, {a.steps} steps x {a.rounds} rounds")
+    finally:
+        for wt in trees.values():
+            subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(wt)],
+                           capture_output=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

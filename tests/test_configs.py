@@ -1,0 +1,63 @@
+"""Every shipped scene (configs/*.toml) validates and runs a few steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, read_frames, status_of
+from sphsim.scene import load_scene
+from sphsim.simulation import Simulation
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+SCENES = sorted(CONFIGS.glob("*.toml"))
+STEPS = 3
+
+
+def test_the_configs_folder_is_not_empty():
+    names = {p.stem for p in SCENES}
+    assert {"dambreak", "dambreak_paper", "tank2d", "tank3d", "streamfill"} <= names
+
+
+@pytest.mark.parametrize("path", SCENES, ids=lambda p: p.stem)
+def test_shipped_scene_runs_a_few_steps(path, in_tmp, cli):
+    sc = load_scene(path)
+    res = cli("run", str(path), "--out", "out.h5", "--max-steps", str(STEPS), "--threads", "1")
+    assert res.exit_code == 0, res.output
+    assert "warning" not in res.stderr  # no fixed dt above its CFL limit
+    st = status_of("out.h5")
+    assert st["state"] == "interrupted" and st["step"] == STEPS
+    frames = read_frames("out.h5")
+    assert len(frames) >= 1 and frames[0]["step"] == 0
+    # the state after the steps: finite, inside the domain, nothing flung out
+    sim = Simulation(sc)
+    n_blocks = sim.n
+    sim.run(max_steps=STEPS)
+    x, v = sim.field("position"), sim.field("velocity")
+    lo, hi = np.asarray(sc["domain.lo"]), np.asarray(sc["domain.hi"])
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(v))
+    assert np.all(x >= lo) and np.all(x <= hi)
+    if sc.emitters:
+        assert sim.n > n_blocks  # the stream has started
+        assert np.all(np.linalg.norm(v, axis=1) <= 2 * max(e["speed"] for e in sc.emitters) + 1.0)
+    else:
+        assert sim.n == len(frames[0]["id"]) > 0
+        # a few steps of free fall from rest, at most: |v| ~ g t
+        assert np.linalg.norm(v, axis=1).max() < 9.81 * sim.time * 10 + 1e-3
+
+
+@pytest.mark.parametrize("path", SCENES, ids=lambda p: p.stem)
+def test_shipped_scene_starts_at_rest_density(path, cli):
+    sc = load_scene(path)
+    res = cli("check", str(path))
+    assert res.exit_code == 0 and "ok: the scene is valid" in res.stdout, res.output
+    if not sc.blocks or sc["kernel.density"] != "poly6":
+        return  # a stream starts empty; the paper's kernel is not normalised
+    s = Simulation(sc).summary()
+    # particles inside the block (or against a mirror wall) see the whole lattice: exactly
+    # the rest density, to the solver precision (float32: 1e-6)
+    assert s["density_ratio"][2] == pytest.approx(1.0, abs=1e-5)
+    assert s["particles"] == sum(
+        int(np.prod([np.floor((b - a) / sc["fluid.spacing"] + 1e-9) for a, b in zip(blk["lo"], blk["hi"])]))
+        for blk in sc.blocks)
