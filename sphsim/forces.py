@@ -10,6 +10,9 @@ Accelerations (force per unit mass, m/s^2), after the paper (Mueller 2003):
 - viscosity 'mueller', eq. 18:  a_i = eps sum_j m (v_j - v_i) / (rho_i rho_j) lap W_ij
 - viscosity 'morris' (Morris et al. 1997, with mu = rho nu):
   a_i = sum_j m nu (rho_i + rho_j) / (rho_i rho_j) (r_ij . grad_i W_ij) / (r_ij^2 + 0.01 h^2) v_ij
+  with the pressure force's gradient (spiky for 'spiky_paper', which is not a gradient) and
+  nu divided by this sum's value on the resting lattice (kernels.morris_lattice_factor), so
+  the term is nu lap(v) there
 - gravity, added in the external pass, which also returns max |a|^2 and max |v|^2
   for the time-step limits.
 Wall ghosts (neighbour entries with S != 0) are j mirrored across the walls in
@@ -26,19 +29,21 @@ from numba import prange
 
 from . import layout as L
 from .jit import jit, pjit
-from .kernels import g_paper16, g_poly6, g_spiky, g_spiky_paper, lap_visc
+from .kernels import g_paper16, g_poly6, g_spiky, g_spiky_paper, g_wendland, lap_visc
 
 
 @jit
 def grad(r, prm, kind):
     """|grad W| of the pressure-gradient kernel: kind 0 spiky, 1 the paper's eq. 15,
-    2 the gradient of poly6, 3 of paper16 (kernel.gradient = "density")."""
+    2 the gradient of poly6, 3 of paper16, 4 of Wendland C2 (kernel.gradient = "density")."""
     if kind == 1:
         return g_spiky_paper(r, prm[L.H], prm[L.CG])
     if kind == 2:
         return g_poly6(r, prm[L.H2], prm[L.CW])
     if kind == 3:
         return g_paper16(r, prm[L.H16], prm[L.CW])
+    if kind == 4:
+        return g_wendland(r, prm[L.H], prm[L.CW])
     return g_spiky(r, prm[L.H], prm[L.CG])
 
 
@@ -56,8 +61,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     PRESSURE = pressure
     MUELLER = viscosity and ch.visc == L.VISC_MUELLER
     MORRIS = viscosity and ch.visc == L.VISC_MORRIS
-    # 0 spiky, 1 spiky_paper, 2/3 the gradient of the density kernel (poly6/paper16)
+    # 0 spiky, 1 spiky_paper, 2/3/4 the gradient of the density kernel (poly6/paper16/wendland)
     GRADK = ch.gradient_kernel if ch.gradient_kernel < 2 else 2 + ch.density_kernel
+    MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
     JMASK = L.JMASK
     JBITS = L.JBITS
 
@@ -154,7 +160,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ay += f * (vyj - vyi)
                     az += f * (vzj - vzi)
                 if MORRIS:
-                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, 0) * r / (r2 + eta2)  # true spiky
+                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, MORRISK) * r / (r2 + eta2)
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)

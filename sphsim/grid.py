@@ -120,7 +120,13 @@ def kern(r2, prm, paper16):
     (Choices are plain arguments: a constant at every call site, so LLVM folds
     them, and no jitted function is captured in a closure, which would defeat
     numba's disk cache.)"""
-    if paper16:
+    if paper16 == 2:  # Wendland C2 (density_kernel index 2), branch-free: q = 1 beyond h
+        q = np.sqrt(min(r2, prm[L.H2]) * prm[L.IH2])
+        one = q * 0 + 1
+        d = one - q
+        d2 = d * d
+        return d2 * d2 * (one + 4 * q)
+    if paper16 == 1:
         if r2 < prm[L.H2]:
             d = prm[L.H16] - r2 ** 0.8
             d2 = d * d
@@ -200,7 +206,7 @@ def build_density_pass(ch: L.Choices, with_eos: bool):
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
-    PAPER16 = ch.density_kernel == 1
+    PAPER16 = ch.density_kernel  # 0 poly6, 1 paper16, 2 wendland
     R = L.REACH
     EOS = with_eos
     TAIT = ch.eos == L.EOS_TAIT

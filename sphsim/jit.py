@@ -38,6 +38,12 @@ def cache_dir() -> str:
     return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
 
 
+# Threads that wait at the end of a parallel loop sleep instead of spinning. On an idle
+# machine this costs nothing measurable; on a busy one (a shared 2-core machine) spinning
+# threads keep a core from the thread that still works, and a 10,000-particle step took
+# 24 ms instead of 12 (benchmarks/PERF_LOG.md). Set OMP_WAIT_POLICY to override.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = cache_dir()
 

@@ -10,6 +10,9 @@ Constants: ../shared/reference/mueller2003_kernel_constants.csv.
 - paper16    W = C (h^1.6 - r^1.6)^4,      C = 315/(64 pi h^9): the paper's eq. 10 as printed;
              it is not normalised (its integral is not 1, see `paper16_integral`), the
              2D variant uses the 2D poly6 constant.
+- wendland   W = C (1 - q)^4 (1 + 4 q), q = r/h, C = 21/(2 pi h^3) (3D), 7/(pi h^2) (2D):
+             Wendland's C2 kernel (Wendland 1995; Dehnen & Aly 2012). Its Fourier transform is
+             positive, so with its own gradient it has no pairing instability; the default.
 - spiky      grad W = -G(r) r_vec / r,     G = C (h - r)^2, C = 45/(pi h^6) (3D), 30/(pi h^5) (2D)
 - spiky_paper G = C (h - r)^3: the paper's eq. 15 as printed (not the derivative of a kernel).
 - density    G = -dW/dr of the density kernel itself: poly6 6 C r (h^2 - r^2)^2, paper16
@@ -22,9 +25,11 @@ Constants: ../shared/reference/mueller2003_kernel_constants.csv.
 
 import math
 
+import numpy as np
+
 from .jit import jit
 
-DENSITY_KERNELS = ("poly6", "paper16")
+DENSITY_KERNELS = ("poly6", "paper16", "wendland")
 GRADIENT_KERNELS = ("spiky", "spiky_paper", "density")
 
 
@@ -33,9 +38,11 @@ def constants(dim: int, h: float) -> dict:
     pi = math.pi
     if dim == 3:
         return dict(poly6=315.0 / (64.0 * pi * h**9), spiky=45.0 / (pi * h**6),
+                    wendland=21.0 / (2.0 * pi * h**3),
                     spiky_paper=45.0 / (pi * h**6), visc=45.0 / (pi * h**6))
     if dim == 2:
         return dict(poly6=4.0 / (pi * h**8), spiky=30.0 / (pi * h**5),
+                    wendland=7.0 / (pi * h**2),
                     spiky_paper=30.0 / (pi * h**5), visc=20.0 / (pi * h**5))
     raise ValueError(f"dim must be 2 or 3, got {dim}")
 
@@ -82,8 +89,66 @@ def g_paper16(r, h16, c):
 
 
 @jit
+def w_wendland(r2, h, c):
+    """Wendland C2: c (1 - q)^4 (1 + 4 q), q = r / h (zero for r >= h)."""
+    q = min(np.sqrt(r2) / h, 1.0)
+    d = 1.0 - q
+    d2 = d * d
+    return c * d2 * d2 * (1.0 + 4.0 * q)
+
+
+@jit
+def g_wendland(r, h, c):
+    """|grad W| of Wendland C2: 20 c q (1 - q)^3 / h."""
+    q = min(r / h, 1.0)
+    d = 1.0 - q
+    return 20.0 * c * q * d * d * d / h
+
+
+@jit
 def lap_visc(r, h, c):
     return c * (h - r)
+
+
+def grad_magnitude(dim: int, h: float, r, density: str, gradient: str):
+    """|grad W|(r) (numpy) of a pressure-gradient choice: 'spiky', 'spiky_paper', or
+    'density' (the gradient of the density kernel `density`)."""
+    import numpy as np
+
+    c = constants(dim, h)
+    r = np.asarray(r, float)
+    if gradient == "spiky":
+        return c["spiky"] * (h - r) ** 2
+    if gradient == "spiky_paper":
+        return c["spiky_paper"] * (h - r) ** 3
+    if density == "wendland":
+        q = r / h
+        return 20.0 * c["wendland"] * q * (1 - q) ** 3 / h
+    if density == "paper16":
+        return 6.4 * c["poly6"] * r**0.6 * (h**1.6 - r**1.6) ** 3
+    return 6.0 * c["poly6"] * r * (h * h - r * r) ** 2
+
+
+def morris_lattice_factor(dim: int, spacing: float, h: float, density: str = "wendland",
+                          gradient: str = "density") -> float:
+    """K = sum_j V y_j^2 |grad W|(r_j) r_j / (r_j^2 + 0.01 h^2) over a resting square/cubic
+    lattice (V = 1 / lattice_sum, itself excluded): the Morris viscosity term computes
+    K nu lap(v) there (K -> 1 in the continuum limit; at h = 2 spacings K is 0.83-0.91
+    in 2D). The solver divides nu by K, as the particle mass is chosen so the lattice
+    sits at the rest density: the viscosity is then exactly nu on the lattice, and the
+    start-up Poiseuille flow converges to the analytic solution (docs/validation.md)."""
+    import numpy as np
+
+    m = int(math.ceil(h / spacing))
+    ax = np.arange(-m, m + 1) * spacing
+    g = np.meshgrid(*([ax] * dim), indexing="ij")
+    x = np.stack([a.ravel() for a in g], 1)
+    r = np.sqrt((x * x).sum(1))
+    keep = (r > 0) & (r < h)
+    x, r = x[keep], r[keep]
+    V = 1.0 / lattice_sum(dim, spacing, h, density)
+    G = grad_magnitude(dim, h, r, density, "spiky" if gradient == "spiky_paper" else gradient)
+    return float(np.sum(V * x[:, 1] ** 2 * G * r / (r * r + 0.01 * h * h)))
 
 
 def paper16_integral(dim: int, h: float, n: int = 20000) -> float:
@@ -111,4 +176,7 @@ def lattice_sum(dim: int, spacing: float, h: float, kernel: str = "poly6") -> fl
     r2 = r2[r2 < h * h]
     if kernel == "paper16":
         return float(np.sum(c * (h**1.6 - r2**0.8) ** 4))
+    if kernel == "wendland":
+        q = np.sqrt(r2) / h
+        return float(np.sum(constants(dim, h)["wendland"] * (1 - q) ** 4 * (1 + 4 * q)))
     return float(np.sum(c * (h * h - r2) ** 3))

@@ -26,8 +26,8 @@ H, H2, H16, MASS, CW, CG, CL, RHO0, K, B, GAMMA, EPS, NU, ETA2 = range(14)
 DLO = 14  # 14, 15, 16: domain low corner
 DHI = 17  # 17, 18, 19: domain high corner
 G = 20  # 20, 21, 22: gravity
-REST, DELTA, VMAX2, RHOMAX, W0 = 23, 24, 25, 26, 27
-NPRM = 28
+REST, DELTA, VMAX2, RHOMAX, W0, IH2 = 23, 24, 25, 26, 27, 28
+NPRM = 29
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -72,7 +72,7 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     dim, h = sc.dim, sc["fluid.h"]
     c = kernels.constants(dim, h)
     prm = np.zeros(NPRM, dtype=np.float64)
-    prm[H], prm[H2], prm[H16] = h, h * h, h**1.6
+    prm[H], prm[H2], prm[H16], prm[IH2] = h, h * h, h**1.6, 1 / (h * h)
     prm[MASS] = sc["fluid.mass"]
     prm[CW] = c["poly6"]
     # "density" uses the density kernel's constant (CW); CG stays spiky's (Morris viscosity)
@@ -84,7 +84,9 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[GAMMA] = sc["eos.gamma"]
     prm[B] = prm[RHO0] * cs * cs / prm[GAMMA]
     prm[EPS] = sc["viscosity.epsilon"]
-    prm[NU] = sc["viscosity.nu"]
+    # Morris: nu / (the term's lattice sum), exact on the resting lattice (kernels.py)
+    prm[NU] = sc["viscosity.nu"] / kernels.morris_lattice_factor(
+        dim, sc["fluid.spacing"], h, sc["kernel.density"], sc["kernel.gradient"])
     prm[ETA2] = 0.01 * h * h
     prm[DLO:DLO + dim] = sc["domain.lo"]
     prm[DHI:DHI + dim] = sc["domain.hi"]
@@ -93,7 +95,10 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[DELTA] = 1e-3 * sc["fluid.spacing"]
     prm[VMAX2] = (sc["watch.max_speed"] * cs) ** 2
     prm[RHOMAX] = sc["watch.max_density_ratio"] * prm[RHO0]
-    if sc["kernel.density"] == "poly6":
+    if sc["kernel.density"] == "wendland":
+        prm[CW] = c["wendland"]
+        prm[W0] = c["wendland"]
+    elif sc["kernel.density"] == "poly6":
         prm[W0] = kernels.w_poly6.py_func(0.0, prm[H2], prm[CW])
     else:
         prm[W0] = kernels.w_paper16.py_func(0.0, prm[H16], prm[CW])

@@ -194,15 +194,17 @@ def front_position(pos, spacing: float, floor: float = 0.0, back: float = 0.0,
     """Surge-front distance from the back wall [m].
 
     Among particles whose centre is within `layer` spacings of the floor (the
-    horizontal axis is x, vertical y), the `quantile` of x, plus spacing / 2
-    (the fluid's edge lies half a spacing beyond the last centre; at release
-    this gives exactly the column width). Minus the back wall's x.
+    horizontal axis is x, vertical y), the `quantile` of x (the smallest x with
+    at least that fraction of them at or behind it), plus spacing / 2 (the
+    fluid's edge lies half a spacing beyond the last centre; at release this
+    gives exactly the column width, as long as fewer than 1 / (1 - quantile)
+    particles are counted). Minus the back wall's x.
     """
     pos = np.asarray(pos, float)
     near = pos[:, 1] - floor < layer * spacing
     if not near.any():
         return float("nan")
-    return float(np.quantile(pos[near, 0], quantile) + 0.5 * spacing - back)
+    return float(np.quantile(pos[near, 0], quantile, method="higher") + 0.5 * spacing - back)
 
 
 def residual_height(pos, spacing: float, width: float, floor: float = 0.0, back: float = 0.0,
@@ -210,15 +212,16 @@ def residual_height(pos, spacing: float, width: float, floor: float = 0.0, back:
     """Residual column height at the back wall [m].
 
     Among particles within max(HEIGHT_BAND_FRACTION * width,
-    HEIGHT_BAND_SPACINGS * spacing) of the back wall (x), the `quantile` of y,
-    plus spacing / 2, minus the floor. width: the column width a [m].
+    HEIGHT_BAND_SPACINGS * spacing) of the back wall (x), the `quantile` of y
+    (as in front_position), plus spacing / 2, minus the floor. width: the
+    column width a [m].
     """
     pos = np.asarray(pos, float)
     band = max(HEIGHT_BAND_FRACTION * width, HEIGHT_BAND_SPACINGS * spacing)
     near = pos[:, 0] - back < band
     if not near.any():
         return 0.0
-    return float(np.quantile(pos[near, 1], quantile) + 0.5 * spacing - floor)
+    return float(np.quantile(pos[near, 1], quantile, method="higher") + 0.5 * spacing - floor)
 
 
 def mm_times(a: float, g: float = 9.81) -> tuple[np.ndarray, np.ndarray]:

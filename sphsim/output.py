@@ -230,7 +230,7 @@ class Writer:
                                 failed_frame=k)
             else:
                 self._checkpoint(sim)
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RuntimeError) as e:  # h5py: a failed flush (full disk) is a RuntimeError
             raise OutputError(f"writing {self.path} failed at frame {sim.frames} ({e}); the frames "
                               "before it are kept and readable") from None
 
@@ -279,7 +279,7 @@ class Writer:
             self.f.close()
             write_xdmf(self.path, dim, self.fields, str(self.out_dtype), times[:k], offs[:k],
                        counts[:k])
-        except (OSError, ValueError):
+        except (OSError, ValueError, RuntimeError):
             try:
                 self.f.close()
             except Exception:  # noqa: BLE001 - closing a broken file must not hide the first error

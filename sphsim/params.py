@@ -105,10 +105,12 @@ PARAMS: tuple[Param, ...] = (
     P("fluid", "particle_radius", "float", "m", AUTO,
       "Radius to draw particles with (default spacing / 2); display only.", lo=0.0, lo_open=True),
     # kernel
-    P("kernel", "density", "str", "-", "poly6",
-      "Density kernel: Mueller's poly6 (normalised), or 'paper16', the paper's eq. 10 "
+    P("kernel", "density", "str", "-", "wendland",
+      "Density kernel: Wendland's C2, 21/(2 pi h^3) (1 - q)^4 (1 + 4 q), q = r/h (3D; 2D "
+      "7/(pi h^2)), free of the pairing instability (the default; see docs/stability.md); "
+      "Mueller's 'poly6' (normalised); or 'paper16', the paper's eq. 10 "
       "315/(64 pi h^9) (h^1.6 - d^1.6)^4 exactly as printed (not normalised).",
-      choices=("poly6", "paper16")),
+      choices=("wendland", "poly6", "paper16")),
     P("kernel", "gradient", "str", "-", "density",
       "Pressure-gradient kernel: 'density', the gradient of the density kernel (the only choice "
       "whose pressure force conserves energy; see docs/stability.md); Mueller's 'spiky', "

@@ -7,6 +7,9 @@
   tests share compiled passes with the shipped-scene tests.
 - `write_scene(path, tables)`: write a scene file, returns its path.
 - `cli`: run `sphsim ...` in-process (click CliRunner); restores the numba thread count.
+- `kernel_w(name, dim, h, r2)`, `kernel_g(name, dim, h, r)`: the density kernels W and the
+  pressure-gradient magnitudes |grad W| written out in numpy from their formulas
+  (sphsim/kernels.py docstring), for brute-force checks.
 - `read_frames(path)`: every complete frame of an output file, read with plain h5py.
 - `one_thread`: numba on one thread for a module (results do not depend on the thread
   count, and on a busy 2-core machine each parallel region of a tiny test scene costs
@@ -129,6 +132,55 @@ def cli():
             numba.set_num_threads(threads)  # --threads must not leak into other tests
 
     return invoke
+
+
+def kernel_w(name: str, dim: int, h: float, r2):
+    """Density kernel W(r) for squared distances r2 (zero for r >= h)."""
+    import numpy as np
+
+    from sphsim.kernels import constants
+
+    c = constants(dim, h)
+    r2 = np.asarray(r2, float)
+    inside = r2 < h * h
+    if name == "poly6":
+        w = c["poly6"] * (h * h - r2) ** 3
+    elif name == "paper16":  # the paper's eq. 10 as printed, with the poly6 constant
+        w = c["poly6"] * np.maximum(h**1.6 - r2**0.8, 0.0) ** 4
+    elif name == "wendland":  # Wendland C2
+        q = np.sqrt(r2) / h
+        w = c["wendland"] * (1 - q) ** 4 * (1 + 4 * q)
+    else:
+        raise KeyError(f"no reference formula for density kernel {name!r}: add one here")
+    return np.where(inside, w, 0.0)
+
+
+def kernel_g(gradient: str, density: str, dim: int, h: float, r):
+    """|grad W| (grad_i W_ij = -g r_ij / r) of kernel.gradient = `gradient` with
+    kernel.density = `density`, at distances r (zero for r >= h)."""
+    import numpy as np
+
+    from sphsim.kernels import constants
+
+    c = constants(dim, h)
+    r = np.asarray(r, float)
+    if gradient == "spiky":
+        g = c["spiky"] * (h - r) ** 2
+    elif gradient == "spiky_paper":  # the paper's eq. 15 as printed
+        g = c["spiky"] * (h - r) ** 3
+    elif gradient == "density":  # -dW/dr of the density kernel
+        if density == "poly6":
+            g = 6 * c["poly6"] * r * (h * h - r * r) ** 2
+        elif density == "paper16":
+            g = 6.4 * c["poly6"] * r**0.6 * np.maximum(h**1.6 - r**1.6, 0.0) ** 3
+        elif density == "wendland":
+            q = r / h
+            g = 20 * c["wendland"] * q * (1 - q) ** 3 / h
+        else:
+            raise KeyError(f"no reference gradient for density kernel {density!r}: add one here")
+    else:
+        raise KeyError(f"no reference formula for kernel.gradient {gradient!r}: add one here")
+    return np.where(r < h, g, 0.0)
 
 
 def read_frames(path) -> list[dict]:

@@ -52,7 +52,7 @@ def test_shipped_scene_starts_at_rest_density(path, cli):
     sc = load_scene(path)
     res = cli("check", str(path))
     assert res.exit_code == 0 and "ok: the scene is valid" in res.stdout, res.output
-    if not sc.blocks or sc["kernel.density"] != "poly6":
+    if not sc.blocks or sc["kernel.density"] == "paper16":
         return  # a stream starts empty; the paper's kernel is not normalised
     s = Simulation(sc).summary()
     # particles inside the block (or against a mirror wall) see the whole lattice: exactly

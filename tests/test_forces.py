@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import small_scene, toml_text
+from conftest import kernel_g, kernel_w, small_scene, toml_text
 from sphsim import kernels
 from sphsim.scene import parse_scene
 from sphsim.simulation import Simulation
@@ -75,12 +75,7 @@ def brute_force(sim):
     d = x[:, None, :] - x[None, :, :]
     r2 = np.sum(d * d, axis=-1)
     near = r2 < h * h
-    paper16 = sc["kernel.density"] == "paper16"
-    if paper16:  # the paper's eq. 10, (h^1.6 - r^1.6)^4 with the poly6 constant
-        w = c["poly6"] * np.maximum(h**1.6 - r2**0.8, 0.0) ** 4
-    else:
-        w = c["poly6"] * (h * h - r2) ** 3
-    rho = m * np.sum(np.where(near, w, 0.0), axis=1)
+    rho = m * np.sum(kernel_w(sc["kernel.density"], dim, h, r2), axis=1)
     rho0 = sc["fluid.rest_density"]
     if sc["eos.model"] == "tait":
         gamma = sc["eos.gamma"]
@@ -91,16 +86,7 @@ def brute_force(sim):
         p = np.maximum(p, 0.0)
     pair = near & ~np.eye(n, dtype=bool)
     r = np.sqrt(np.where(pair, r2, 1.0))
-    gradient = sc["kernel.gradient"]
-    if gradient == "spiky":  # grad_i W = -gmag r_ij / r
-        gmag = c["spiky"] * (h - r) ** 2
-    elif gradient == "spiky_paper":  # the paper's eq. 15
-        gmag = c["spiky"] * (h - r) ** 3
-    elif paper16:  # -dW/dr of the density kernel
-        gmag = 6.4 * c["poly6"] * r**0.6 * (h**1.6 - r**1.6) ** 3
-    else:
-        gmag = 6 * c["poly6"] * r * (h * h - r * r) ** 2
-    gmag = np.where(pair, gmag, 0.0)
+    gmag = np.where(pair, kernel_g(sc["kernel.gradient"], sc["kernel.density"], dim, h, r), 0.0)
     inv = 1.0 / (rho[:, None] * rho[None, :])
     # pressure (the form documented in sphsim/forces.py, which is -grad p / rho in the
     # interior): a_i = -sum_j m (p_i + p_j) / (rho_i rho_j) grad_i W_ij
@@ -109,9 +95,14 @@ def brute_force(sim):
     vij = v[:, None, :] - v[None, :, :]
     model = sc["viscosity.model"]
     if model == "morris":
-        nu = sc["viscosity.nu"]
-        spiky = np.where(pair, c["spiky"] * (h - r) ** 2, 0.0)  # Morris: always the spiky gradient
-        fv = m * nu * (rho[:, None] + rho[None, :]) * inv * spiky * r / (r * r + 0.01 * h * h)
+        # the pressure force's gradient (spiky for 'spiky_paper', which is not a gradient), and
+        # nu divided by the lattice factor K, so that the term is nu lap(v) on the resting
+        # lattice (docstring of sphsim/forces.py)
+        gk = "spiky" if sc["kernel.gradient"] == "spiky_paper" else sc["kernel.gradient"]
+        nu = sc["viscosity.nu"] / kernels.morris_lattice_factor(
+            dim, sc["fluid.spacing"], h, sc["kernel.density"], sc["kernel.gradient"])
+        gv = np.where(pair, kernel_g(gk, sc["kernel.density"], dim, h, r), 0.0)
+        fv = m * nu * (rho[:, None] + rho[None, :]) * inv * gv * r / (r * r + 0.01 * h * h)
         terms = terms - fv[:, :, None] * vij
     elif model == "mueller":
         eps = sc["viscosity.epsilon"]
@@ -134,6 +125,9 @@ CASES = {
     # the compile-time choices of configs/tank2d.toml and tank3d.toml (tait, morris) ...
     "2d-tait-morris": lambda: floating_scene(2, viscosity={"model": "morris", "nu": 0.02}),
     "3d-tait-morris": lambda: floating_scene(3, viscosity={"model": "morris", "nu": 0.02}),
+    # ... Mueller's kernels (poly6 densities, spiky gradient) ...
+    "3d-poly6-spiky": lambda: dict(floating_scene(3, viscosity={"model": "morris", "nu": 0.02}),
+                                   kernel={"density": "poly6", "gradient": "spiky"}),
     # ... of configs/dambreak_paper.toml (the paper's kernels, no clamp, reflecting walls) ...
     "3d-paper-kernels-f32": lambda: paper_scene(),
     # ... and of configs/dambreak.toml (float32, linear EOS, Mueller viscosity)
@@ -278,6 +272,5 @@ def test_an_isolated_particle_feels_nothing():
     s.pos[:, 0] = 0.5
     forces_now(sim)
     assert s.prs[0] > 0 and np.all(s.acc[:, 0] == 0.0)  # pressure, but no neighbour to push
-    h = sim.h
-    assert s.rho[0] == pytest.approx(sim.scene["fluid.mass"] * kernels.constants(3, h)["poly6"] * h**6,
-                                     rel=1e-14)
+    w0 = float(kernel_w(sim.scene["kernel.density"], 3, sim.h, 0.0))  # its own W(0)
+    assert s.rho[0] == pytest.approx(sim.scene["fluid.mass"] * w0, rel=1e-14)

@@ -20,8 +20,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import toml_text
-from sphsim import grid, kernels
+from conftest import kernel_w, toml_text
+from sphsim import grid
 from sphsim import layout as L
 from sphsim.scene import parse_scene
 from sphsim.simulation import Simulation
@@ -75,11 +75,10 @@ def nearest_walls(x, h, lo, hi, periodic):
     return walls
 
 
-def brute_force(pos, h, lo, hi, periodic, mirror):
+def brute_force(pos, h, lo, hi, periodic, mirror, kernel):
     """For each i: {(j, S): r < h} (S = 0 real, else the mirrored axes), the same with
-    the BAND widened both ways, and the density sum C sum W (self included)."""
+    the BAND widened both ways, and the kernel sum sum_j W (self included)."""
     n, dim = pos.shape
-    c = kernels.constants(dim, h)["poly6"]
     h2 = h * h
     length = np.asarray(hi) - np.asarray(lo)
     sure, maybe, wsum = [], [], np.zeros(n)
@@ -104,8 +103,7 @@ def brute_force(pos, h, lo, hi, periodic, mirror):
             r2 = np.sum(d * d, axis=1)
             si |= {(j, S) for j in np.flatnonzero(r2 < h2 * (1 - BAND))}
             mi |= {(j, S) for j in np.flatnonzero(r2 < h2 * (1 + BAND))}
-            inside = r2 < h2
-            wsum[i] += np.sum(c * (h2 - r2[inside]) ** 3)
+            wsum[i] += np.sum(kernel_w(kernel, dim, h, r2))
         sure.append(si)
         maybe.append(mi)
     return sure, maybe, wsum
@@ -124,7 +122,7 @@ def check_against_brute_force(sim, points, mirror=False):
     assert sorted(ids.tolist()) == sorted(ids_before.tolist())
     pos = s.pos[:, :n].T.copy()
     assert np.array_equal(pos, np.asarray(points, float)[ids])
-    sure, maybe, wsum = brute_force(pos, h, lo, hi, periodic, mirror)
+    sure, maybe, wsum = brute_force(pos, h, lo, hi, periodic, mirror, sc["kernel.density"])
     m = sc["fluid.mass"]
     for i in range(n):
         entries = s.nbr[i, : s.nn[i]].astype(np.int64)
@@ -315,8 +313,9 @@ def test_a_resting_lattice_has_rest_density_inside_and_full_density_at_a_mirror_
     sim = Simulation(parse_scene(toml_text(tables), "lattice.toml"))
     sim.stepper.neighbour_pass()
     rho = sim.field("density")
-    # (a corner particle keeps about half of its support: 535 kg/m^2 here)
-    assert rho.min() < 0.6 * 1000.0 and rho.max() == pytest.approx(1000.0, rel=1e-12)
+    # (a corner particle keeps little more than its quarter of the support: 535 kg/m^2 with
+    # poly6, 635 with Wendland C2)
+    assert rho.min() < 0.75 * 1000.0 and rho.max() == pytest.approx(1000.0, rel=1e-12)
 
 
 # -- the binning primitives -----------------------------------------------------------------------

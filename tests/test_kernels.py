@@ -251,3 +251,30 @@ def test_density_kernel_gradients_match_finite_differences(kernel, dim, h):
         # truncation d^2 |W'''| and rounding eps |W| / d: below 1e-7 of the gradient's scale
         assert g(r) == pytest.approx(fd, rel=1e-6, abs=1e-7 * peak)
     assert g(h) == pytest.approx(0.0, abs=1e-12 * peak)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("h", HS)
+def test_wendland_integrates_to_one_and_its_gradient_matches_finite_differences(dim, h):
+    c = kernels.constants(dim, h)["wendland"]
+    w = kernels.w_wendland.py_func
+    g = kernels.g_wendland.py_func
+    # (1 - q)^4 (1 + 4 q) r^(dim-1) is a polynomial in r: exact quadrature
+    total = radial_integral(lambda r: np.array([w(x * x, h, c) for x in r]) * shell(dim, r), h)
+    assert total == pytest.approx(1.0, abs=1e-12)
+    d = 1e-6 * h
+    for r in np.linspace(0.02, 0.98, 25) * h:
+        fd = -(w((r + d) ** 2, h, c) - w((r - d) ** 2, h, c)) / (2 * d)
+        assert g(r, h, c) == pytest.approx(fd, rel=1e-6, abs=1e-9 * c / h)
+    assert w(h * h, h, c) == 0.0 and g(h, h, c) == 0.0 and w(0.0, h, c) == pytest.approx(c)
+    assert w(4 * h * h, h, c) == 0.0  # zero beyond the support
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("kernel", [k for k in kernels.DENSITY_KERNELS if k != "paper16"])
+def test_every_normalised_density_kernel_has_a_lattice_density_near_one(kernel, dim):
+    # a Riemann sum of a normalised kernel: lattice_sum * spacing^dim -> 1 as h / spacing
+    # grows (at h = 2 spacings it is off by 1-4%: poly6 1.5%, Wendland 3.8% in 2D)
+    s = 0.1
+    assert kernels.lattice_sum(dim, s, 4 * s, kernel) * s**dim == pytest.approx(1.0, abs=2e-3)
+    assert kernels.lattice_sum(dim, s, 2 * s, kernel) * s**dim == pytest.approx(1.0, abs=0.05)

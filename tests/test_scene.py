@@ -217,7 +217,8 @@ def test_defaults_are_resolved():
     assert sc["fluid.particle_radius"] == pytest.approx(s / 2)
     assert sc["fluid.rest_density"] == 1000.0
     # the mass that gives the resting lattice exactly the rest density
-    assert sc["fluid.mass"] * lattice_sum(2, s, 2.5 * s) == pytest.approx(1000.0, rel=1e-14)
+    assert sc["fluid.mass"] * lattice_sum(2, s, 2.5 * s, sc["kernel.density"]) == pytest.approx(
+        1000.0, rel=1e-14)
     # and that mass is within about 1% of rest_density * spacing^dim (docs of fluid.mass)
     assert sc["fluid.mass"] == pytest.approx(1000.0 * s**2, rel=0.015)
     assert sc.blocks[0]["velocity"] == [0.0, 0.0]
@@ -233,7 +234,8 @@ def test_3d_gravity_default_is_down_y():
 
 def test_rest_density_from_a_given_mass():
     sc = parse_scene(edit(**{"fluid.rest_density": None, "fluid.mass": 0.5}), "s.toml")
-    assert sc["fluid.rest_density"] == pytest.approx(0.5 * lattice_sum(2, 0.02, 0.05), rel=1e-14)
+    assert sc["fluid.rest_density"] == pytest.approx(
+        0.5 * lattice_sum(2, 0.02, 0.05, sc["kernel.density"]), rel=1e-14)
 
 
 def test_sound_speed_default_is_ten_times_the_collapse_speed():
@@ -288,7 +290,8 @@ def test_builtin_scene_is_the_dam_break():
     assert sc["scene.dim"] == 3 and sc["output.path"] == "dambreak.h5"
     assert sc.blocks[0]["hi"] == [4.0, 5.0, 4.0]
     # 10,000 particles at rest density: mass x lattice sum
-    assert sc["fluid.rest_density"] == pytest.approx(1.0 * lattice_sum(3, 0.2, 0.4), rel=1e-14)
+    assert sc["fluid.rest_density"] == pytest.approx(
+        1.0 * lattice_sum(3, 0.2, 0.4, sc["kernel.density"]), rel=1e-14)
 
 
 def test_scene_files_load_with_their_path_as_source(tmp_path):
