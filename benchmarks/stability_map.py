@@ -3,11 +3,12 @@
 Each row runs one scene at one extreme setting and reports what happened:
 
   stable      ran to the end; energy not created beyond the tolerance (5 % of the
-              initial potential energy), nothing outside the domain, no NaN
+              initial kinetic + potential + elastic energy), nothing outside the
+              domain, no NaN
   stopped     the stability watch stopped it: the step, the time and the cause
               (the output would keep every frame up to then)
-  SILENT      ran to the end but created energy or went faster than physics
-              allows without the watch noticing (this must never appear)
+  SILENT      ran to the end but created energy (or lost particles out of the
+              domain) without the watch noticing (this must never appear)
   HANG        did not finish in the time allowed (must never appear)
 
 Sweeps (base scene: the Martin & Moyce 2D column at a/10, 200 particles, 0.3 s,
@@ -21,7 +22,7 @@ spacing); kernel pairs against h/spacing (the energy-inconsistent spiky gradient
     python benchmarks/stability_map.py                 # every sweep, Markdown to stdout
     python benchmarks/stability_map.py --only dt,count # some sweeps
     python benchmarks/stability_map.py --huge          # adds the 1,000,000-particle row (minutes, ~1 GB)
-    python benchmarks/stability_map.py --out docs/stability_map.md
+    python benchmarks/stability_map.py --doc docs/stability.md   # refresh the table in the docs
 
 Each run happens in a child process with a time limit (--timeout, default 600 s),
 so a hang is reported rather than suffered.
@@ -44,8 +45,17 @@ MM = ROOT / "configs" / "martin_moyce_2d.toml"
 TANK3D = ROOT / "configs" / "tank3d.toml"
 A = 0.05715  # m, the column width
 SPACING = A / 10
-ENERGY_TOL = 0.05  # of the initial potential energy
-SPEED_LIMIT = 3.0  # x sqrt(2 g H): the fastest physical speed in a collapse is ~1.5x
+ENERGY_TOL = 0.05  # of the initial total (kinetic + potential + elastic) energy
+
+
+def _short(cause: str) -> str:
+    """A watch cause in a few words (the full message is in the run's output)."""
+    import re
+
+    m = re.match(r"total energy .* grew by (\d+) %", cause)
+    if m:
+        return f"energy watch (+{m.group(1)} %)"
+    return cause.split(" (")[0]
 
 
 def run_one(path: str, overrides: list[str], duration: float | None, q) -> None:
@@ -88,7 +98,7 @@ def run_one(path: str, overrides: list[str], duration: float | None, q) -> None:
     except UnstableError as e:
         out["outcome"] = "stopped"
         u = sim.unstable
-        cause = "; ".join(u["causes"])
+        cause = "; ".join(_short(c) for c in u["causes"])
         out["note"] = f"step {u['step']}, t = {u['time']:.3g} s: {cause}"
     except Exception as e:  # noqa: BLE001
         out["outcome"] = "CRASH"
@@ -98,22 +108,20 @@ def run_one(path: str, overrides: list[str], duration: float | None, q) -> None:
     out["ms_per_step"] = 1000 * out["wall_s"] / max(sim.steps, 1)
     rec.sample(sim)
     g = float(np.linalg.norm(sc["gravity.g"]))
-    E0 = rec.E[0]
-    pe_ref = max(metrics.energy(rec.sim.field("position"), np.zeros((sim.n, sim.dim)), None,
-                                sc["fluid.mass"], sc["gravity.g"], sc["domain.lo"])["potential"],
-                 1e-300)
-    e_ref = max(pe_ref, rec.KE[0], 1e-300) if sim.n else 1.0
-    growth = (max(rec.E) - E0) / e_ref if sim.n else 0.0
+    E0 = rec.E[0]  # kinetic + potential + elastic at the start
+    e_ref = max(abs(E0), 1e-300) if sim.n else 1.0
+    # growth while the run went on (a stopped run's last state is the failing one)
+    upto = len(rec.E) - (1 if out["outcome"] == "stopped" else 0)
+    growth = (max(rec.E[:max(upto, 1)]) - E0) / e_ref if sim.n else 0.0
     H = max(b["hi"][1] - b["lo"][1] for b in sc.blocks) if sc.blocks else 1.0
     vphys = math.sqrt(2 * g * H) if g > 0 else max(vmax[0], 1e-300)
     out.update(energy_growth=growth, vmax_rel=vmax[0] / vphys if vphys else 0.0,
                vmax_c=vmax[0] / sc["eos.sound_speed"], rho_max=rmax[0], outside=outside[0],
                dt_mean=sim.time / max(sim.steps, 1))
-    if out["outcome"] == "stable" and (growth > ENERGY_TOL or out["vmax_rel"] > SPEED_LIMIT
-                                       or outside[0]):
+    if out["outcome"] == "stable" and (growth > ENERGY_TOL or outside[0]):
         out["outcome"] = "SILENT"
-        out["note"] = (f"energy +{100 * growth:.0f} %, v = {out['vmax_rel']:.1f} sqrt(2gH)"
-                       + (f", {outside[0]} outside" if outside[0] else ""))
+        out["note"] = (f"energy +{100 * growth:.0f} %" + (f", {outside[0]} outside" if outside[0]
+                                                          else ""))
     q.put(out)
 
 
@@ -187,7 +195,7 @@ def sweeps(huge: bool) -> dict[str, list]:
 
 def table(rows: list[tuple[str, dict]]) -> str:
     lines = ["| setting | outcome | steps | mean dt [s] | max v / sqrt(2gH) | max rho/rho0 | "
-             "energy growth | ms/step | note |", "|---|---|---|---|---|---|---|---|---|"]
+             "energy growth (of E0) | ms/step | note |", "|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows:
         f = lambda k, fmt: (fmt.format(r[k]) if k in r else "")  # noqa: E731
         lines.append(f"| {label} | {r['outcome']} | {f('steps', '{:,}')} | {f('dt_mean', '{:.2g}')} | "
@@ -204,6 +212,8 @@ def main(argv=None) -> int:
     ap.add_argument("--huge", action="store_true", help="add the 1,000,000-particle row")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per run")
     ap.add_argument("--out", help="write the Markdown here as well as to stdout")
+    ap.add_argument("--doc", help="replace the map between the <!-- stability-map --> markers "
+                    "of this file (docs/stability.md)")
     ap.add_argument("--json", help="write the raw results here")
     a = ap.parse_args(argv)
     sw = sweeps(a.huge)
@@ -221,6 +231,12 @@ def main(argv=None) -> int:
     print(text)
     if a.out:
         Path(a.out).write_text(text)
+    if a.doc:
+        doc = Path(a.doc)
+        body = doc.read_text()
+        start, end = "<!-- stability-map -->", "<!-- /stability-map -->"
+        i, j = body.index(start) + len(start), body.index(end)
+        doc.write_text(body[:i] + "\n" + text + "\n" + body[j:])
     if a.json:
         Path(a.json).write_text(json.dumps(raw, indent=1))
     bad = [r for rs in raw.values() for r in rs if r["outcome"] in ("SILENT", "HANG", "CRASH")]

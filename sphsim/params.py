@@ -165,6 +165,10 @@ PARAMS: tuple[Param, ...] = (
       "Stop when a particle is faster than this many sound speeds.", lo=0.0, lo_open=True),
     P("watch", "max_density_ratio", "float", "-", 3.0,
       "Stop when a density exceeds this many rest densities.", lo=1.0, lo_open=True),
+    P("watch", "max_energy_growth", "float", "-", 0.25,
+      "Stop when the total energy (kinetic + potential + elastic) exceeds its start, plus what "
+      "emitters bring in, by this fraction (checked every 10 steps): the scheme is creating "
+      "energy, an explosion the speed and density limits may miss. 0 turns it off.", lo=0.0),
     # block: [[block]]
     P("block", "lo", "vec", "m", REQUIRED, "Low corner of a box filled with particles on a lattice."),
     P("block", "hi", "vec", "m", REQUIRED, "High corner of the box."),

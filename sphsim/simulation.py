@@ -66,6 +66,9 @@ def check_size(sc: Scene) -> int:
     return count
 
 
+ENERGY_EVERY = 10  # steps between checks of the energy watch
+
+
 class Simulation:
     def __init__(self, scene: Scene, phased: bool = False):
         self.scene = sc = scene
@@ -97,6 +100,9 @@ class Simulation:
         self.wall_steps = 0.0  # s spent in steps
         self.wall_output = 0.0  # s spent writing
         self.unstable: dict | None = None
+        self._energy: list | None = None  # energy watch: [E at its first check, scale]
+        self._energy_in = 0.0  # kinetic + potential energy brought in by emitters since then
+        self._energy_fail: float | None = None
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -166,9 +172,45 @@ class Simulation:
 
     # -- running ------------------------------------------------------------
     def emit(self) -> None:
+        m, g, lo = self.scene["fluid.mass"], self.scene["gravity.g"], self.scene["domain.lo"]
         for e in self.emitters:
             for pos, vel in e.due(self.time):
-                self.next_id += self.stepper.add_particles(pos, vel, self.next_id)
+                k = self.stepper.add_particles(pos, vel, self.next_id)
+                self.next_id += k
+                self._energy_in += (0.5 * m * float((vel[:, :k] ** 2).sum())
+                                    - m * float(((pos[:, :k].T - lo) @ g).sum()))
+
+    def energy(self) -> float:
+        """Kinetic + potential (above domain.lo) + elastic energy of the current state
+        [J; J/m in 2D] (sphsim.metrics.energy; densities of the last density pass)."""
+        from .metrics import energy, eos_of
+
+        s, n = self.stepper, self.stepper.n
+        return energy(s.pos[:, :n].T, s.vel[:, :n].T, s.rho[:n], self.scene["fluid.mass"],
+                      self.scene["gravity.g"], self.scene["domain.lo"], eos_of(self.scene))["total"]
+
+    def _watch_energy(self) -> None:
+        """The energy watch: every ENERGY_EVERY steps, the total energy may exceed its
+        value at the first check (plus what emitters brought in) by at most
+        watch.max_energy_growth x (|that| + the kinetic energy of the fluid at Mach 0.01).
+        Physical dissipation only lowers it, so growth means the scheme creates energy:
+        an explosion the speed and density limits may not see."""
+        tol = self.scene["watch.max_energy_growth"]
+        if tol <= 0 or (self.steps - 1) % ENERGY_EVERY:
+            return
+        E = self.energy()
+        if not math.isfinite(E):
+            return  # the per-particle watch reports non-finite values
+        if self._energy is None:
+            mass = self.scene["fluid.mass"] * max(self.n, 1)
+            self._energy = [E, 0.5 * mass * (0.01 * self.c) ** 2]
+            self._energy_in = 0.0
+            return
+        E0, floor = self._energy
+        ref = E0 + self._energy_in
+        scale = abs(E0) + abs(self._energy_in) + floor
+        if E - ref > tol * scale:
+            self._energy_fail = (E - ref) / scale
 
     def advance(self) -> float:
         """One step (emitters first). Raises UnstableError when the watch fires."""
@@ -180,7 +222,9 @@ class Simulation:
         self.time += dt
         self.steps += 1
         self.last_dt = dt
-        if nbad or self._collapse is not None:
+        if not nbad and self._collapse is None:
+            self._watch_energy()
+        if nbad or self._collapse is not None or self._energy_fail is not None:
             self.unstable = self._diagnose(nbad)
             raise UnstableError(self.unstable["message"])
         return dt
@@ -195,6 +239,14 @@ class Simulation:
         speed = float(np.sqrt((s.vel[:, bad] ** 2).sum(0)).max()) if bad.size else 0.0
         if self._collapse is not None and not bad.size:
             causes = {f"adaptive time step collapsed to {self._collapse:.3g} s (below time.dt_min)": n}
+        elif self._energy_fail is not None and not bad.size:
+            why = ("" if self.scene["kernel.gradient"] == "density" else
+                   f" (kernel.gradient = '{self.scene['kernel.gradient']}' does not conserve "
+                   "energy; 'density' does)")
+            causes = {f"total energy (kinetic + potential + elastic) grew by "
+                      f"{100 * self._energy_fail:.0f} % of its start, above watch.max_energy_growth "
+                      f"= {self.scene['watch.max_energy_growth']:g}: the scheme is creating "
+                      f"energy{why}": n}
         cause = "; ".join(f"{k}: {v} particle(s)" for k, v in causes.items())
         hint = ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
                 "equation of state (raise eos.sound_speed or eos.k) if the fluid compresses, a "
@@ -257,6 +309,7 @@ class Simulation:
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
+        self._energy = None  # the energy watch takes its reference anew
         for k, e in enumerate(self.emitters):
             e.set_state(meta[6 + 2 * k: 8 + 2 * k])
 

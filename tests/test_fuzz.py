@@ -424,11 +424,9 @@ def test_a_write_that_fails_mid_run_exits_4_and_keeps_the_frames(scene_file, in_
     assert [f["time"] for f in frames] == pytest.approx([0.0, 0.005, 0.01])
 
 
-@pytest.mark.xfail(strict=True, reason="defect: output.Writer.write_frame catches OSError and "
-                   "ValueError but h5py reports a failed flush (a full disk) as RuntimeError, so "
-                   "the run dies with a traceback (exit 1) instead of exit 4")
 def test_a_flush_that_fails_mid_run_exits_4(scene_file, in_tmp, cli, monkeypatch):
-    """What a full disk does inside h5py: Dataset.flush raises RuntimeError."""
+    """What a full disk does inside h5py: Dataset.flush raises RuntimeError (found by
+    this test; output.py now reports it as an output error, exit 4)."""
     real = h5py.Dataset.flush
     calls = {"n": 0}
 
@@ -448,33 +446,36 @@ def test_a_flush_that_fails_mid_run_exits_4(scene_file, in_tmp, cli, monkeypatch
     assert len(read_frames(out)) >= 3
 
 
-@pytest.mark.xfail(strict=False, reason="a real full disk surfaces as RuntimeError from h5py "
-                   "(see test_a_flush_that_fails_mid_run_exits_4)")
-def test_a_write_failure_on_a_tiny_tmpfs(scene_file, in_tmp, cli):
-    """A real full disk, where a small tmpfs can be mounted (root on Linux)."""
+@pytest.mark.xfail(strict=True, reason="defect: on a real full disk the run prints the error "
+                   "but h5py's message has a line break, and the process then dies with a "
+                   "segmentation fault at exit (status 139, not 4): the HDF5 file that failed "
+                   "to flush is still open when the interpreter shuts down")
+def test_a_write_failure_on_a_tiny_tmpfs(scene_file, in_tmp):
+    """A real full disk: a 1 MB tmpfs (root on Linux), the real program in a child
+    process (a crash must not take the test run with it)."""
+    import subprocess
+
+    from conftest import sphsim_command
+
     mnt = in_tmp / "tiny"
     mnt.mkdir()
     if os.geteuid() != 0 or shutil.which("mount") is None:
         pytest.skip("mounting a tmpfs needs root")
-    import subprocess
-
     ok = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
                         capture_output=True).returncode == 0
     if not ok:
         pytest.skip("cannot mount a tmpfs here")
     try:
         out = mnt / "o.h5"
-        r = cli("run", scene_file, "--out", out, "-q", "--set", "time.duration=2.0",
-                "--set", "output.interval=0.001", "--set", "output.compression='none'")
-        assert r.exit_code in (4, 2), r.output  # 2 when the disk is full before the first frame
-        assert isinstance(r.exception, SystemExit), repr(r.exception)
-        assert "Traceback" not in r.output
-        if r.exit_code == 4 and out.exists():
-            read_frames(out)  # what was written stays readable
+        r = subprocess.run(sphsim_command() + [
+            "run", str(scene_file), "--out", str(out), "-q", "--set", "time.duration=2.0",
+            "--set", "output.interval=0.001", "--set", "output.compression='none'"],
+            capture_output=True, text=True, timeout=300)
+        assert "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.returncode == 4, (r.returncode, r.stderr)
+        assert len(read_frames(out)) >= 1  # what was written stays readable
     finally:
-        import gc
-
-        gc.collect()  # h5py handles a failed run left open
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
