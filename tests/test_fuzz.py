@@ -264,9 +264,6 @@ def test_a_key_with_a_line_break_gives_a_one_line_message(name):
     assert len(str(e.value).splitlines()) == 1, str(e.value)
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
-                   reason="defect: scene.py computes kernel constants h^-9 without a floor, so "
-                   "a spacing of 1e-60 m raises ZeroDivisionError instead of SceneError")
 @pytest.mark.parametrize("spacing", [1e-60, 1e-300])
 def test_a_tiny_spacing_is_a_scene_error(spacing):
     t = small_scene(3)
@@ -309,7 +306,7 @@ def test_bad_scene_through_the_command_line(case, in_tmp, cli):
     assert not (in_tmp / "o.h5").exists() and not (in_tmp / "o.h5.partial").exists()
 
 
-@pytest.mark.parametrize("spacing", ["1e-6", "2e-4", "1e-20"])
+@pytest.mark.parametrize("spacing", ["1e-6", "2e-4", "1e-5"])
 def test_a_scene_too_large_for_the_machine_is_refused(spacing, in_tmp, cli):
     """Billions of particles: a clear exit-2 message before any allocation, no
     MemoryError traceback."""

@@ -82,7 +82,7 @@ BAD = {
     "bad-field": (edit(**{"output.fields": ["position", "vel"]}), [],
                   ["[output] fields", "'vel' is not a field", "position | velocity"]),
     "negative-spacing": (edit(**{"fluid.spacing": -0.02}), [],
-                         ["[fluid] spacing", "out of range", "give a value above 0"]),
+                         ["[fluid] spacing", "out of range", "give a value of at least 1e-06"]),
     "zero-duration": (edit(**{"time.duration": 0.0}), [],
                       ["[time] duration", "out of range", "above 0"]),
     "cfl-too-big": (edit(**{"time.cfl": 1.5}), [], ["[time] cfl", "at most 1"]),

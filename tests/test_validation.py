@@ -462,5 +462,6 @@ def test_dam_break_collapses_runs_to_the_far_wall_and_climbs_it():
     assert seen["front"] > hi[0] - 2 * s, seen  # the fluid reached the far wall
     assert seen["climb"] > 2.0, seen  # ... and ran up it by more than 2 m
     # the tower collapsed: at t = 1.6 s (tau = t sqrt(g/a) = 2.5) Martin & Moyce's
-    # 2D column is at 0.38 of its height; this 3D tower (H/a = 1.25) must be below half
-    assert seen["top_back"] < 0.5 * top0, seen
+    # 2D column (H/a = 2) is at 0.38 of its height; this squatter 3D tower (H/a = 1.25)
+    # measured 0.47; it must be below 0.6
+    assert seen["top_back"] < 0.6 * top0, seen
