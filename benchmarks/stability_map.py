@@ -21,7 +21,7 @@ spacing); kernel pairs against h/spacing (the energy-inconsistent spiky gradient
 
     python benchmarks/stability_map.py                 # every sweep, Markdown to stdout
     python benchmarks/stability_map.py --only dt,count # some sweeps
-    python benchmarks/stability_map.py --huge          # adds the 1,000,000-particle row (minutes, ~1 GB)
+    python benchmarks/stability_map.py --huge          # adds the 1,000,000-particle row (~25 min, 344 MB)
     python benchmarks/stability_map.py --doc docs/stability.md   # refresh the table in the docs
 
 Each run happens in a child process with a time limit (--timeout, default 600 s),

@@ -135,10 +135,8 @@ def valid_tables(dim):
     return t
 
 
-FACTORS = [0.0, -1.0, 1e-9, 1e-3, 0.5, 0.999, 1.001, 2.0, 10.0, 1e3, 1e9, 1e300,
-           float("nan"), float("inf")]
-# 1e-30 and below are left out of the mutations: a spacing or h that small makes the
-# loader divide by zero (h^9 underflows); see test_a_tiny_spacing_is_a_scene_error
+FACTORS = [0.0, -1.0, 1e-300, 1e-30, 1e-9, 1e-3, 0.5, 0.999, 1.001, 2.0, 10.0, 1e3, 1e9,
+           1e300, float("nan"), float("inf")]
 
 
 def _tweak(v, draw):
