@@ -96,7 +96,7 @@ PARAMS: tuple[Param, ...] = (
       "constants, h^-9, overflow).", lo=1e-6),
     P("fluid", "mass", "float", "kg", AUTO,
       "Mass of each particle (default: the mass at which the initial lattice has exactly the "
-      "rest density, rest_density / kernel sum over the lattice, within about 1% of "
+      "rest density, rest_density / kernel sum over the lattice, within a few % of "
       "rest_density * spacing^dim).", lo=0.0, lo_open=True),
     P("fluid", "h", "float", "m", AUTO,
       "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing).",
