@@ -203,11 +203,3 @@ def external_pass(acc, vel, n, prm):
         amax = max(amax, a2)
         vmax = max(vmax, v2)
     return amax, vmax
-
-
-@pjit
-def zero_pass(acc, n):
-    dim = acc.shape[0]
-    for i in prange(n):
-        for a in range(dim):
-            acc[a, i] = 0

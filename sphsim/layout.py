@@ -26,8 +26,8 @@ H, H2, H16, MASS, CW, CG, CL, RHO0, K, B, GAMMA, EPS, NU, ETA2 = range(14)
 DLO = 14  # 14, 15, 16: domain low corner
 DHI = 17  # 17, 18, 19: domain high corner
 G = 20  # 20, 21, 22: gravity
-REST, DELTA, VMAX2, RHOMAX, W0, IH2 = 23, 24, 25, 26, 27, 28
-NPRM = 29
+REST, DELTA, VMAX2, RHOMAX, IH2 = 23, 24, 25, 26, 27
+NPRM = 28
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -97,9 +97,4 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[RHOMAX] = sc["watch.max_density_ratio"] * prm[RHO0]
     if sc["kernel.density"] == "wendland":
         prm[CW] = c["wendland"]
-        prm[W0] = c["wendland"]
-    elif sc["kernel.density"] == "poly6":
-        prm[W0] = kernels.w_poly6.py_func(0.0, prm[H2], prm[CW])
-    else:
-        prm[W0] = kernels.w_paper16.py_func(0.0, prm[H16], prm[CW])
     return prm.astype(dtype)
