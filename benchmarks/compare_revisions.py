@@ -1,11 +1,12 @@
 """Side-by-side speed of sphsim at several git revisions, in one run.
 
     python benchmarks/compare_revisions.py REV [REV ...] [--particles 10000] [--steps 200]
-        [--threads 2] [--rounds 3]
+        [--threads 2] [--rounds 3] [--warmup 20]
 
 Each revision is checked out into a temporary git worktree and the same
 workload (the built-in dam break resized to --particles, warm JIT cache,
---steps timed steps after 20 warm-up steps) runs in a fresh process per
+--steps timed steps after --warmup steps; the dam break starts at rest, so a
+few hundred warm-up steps time the flowing state) runs in a fresh process per
 revision, round-robin for --rounds rounds, so machine noise hits every
 revision alike. Prints the median ms/step of each and its ratio to the first.
 Used for the log in benchmarks/PERF_LOG.md.
@@ -27,7 +28,7 @@ import json, sys, time
 import numba
 from sphsim.scene import load_scene
 from sphsim.simulation import Simulation
-n, steps, threads = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+n, steps, threads, warmup = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 numba.set_num_threads(threads)
 s = 0.2
 nx = max(2, round((n / 1.25) ** (1 / 3)))
@@ -35,7 +36,7 @@ ny, nz = round(1.25 * nx), nx
 ov = [f"block.0.hi=[{nx*s},{ny*s},{nz*s}]", f"domain.hi=[{3*nx*s},{1.6*ny*s},{nz*s}]",
       "time.duration=100"]
 sim = Simulation(load_scene(None, ov))
-sim.run(max_steps=20)
+sim.run(max_steps=warmup)
 t0 = time.perf_counter()
 sim.run(max_steps=steps)
 print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
@@ -49,6 +50,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--warmup", type=int, default=20)
     a = ap.parse_args()
     root = Path(__file__).resolve().parents[1]
     tmp = Path(tempfile.mkdtemp(prefix="sphsim-revs-"))
@@ -64,7 +66,7 @@ def main() -> int:
             for rev, wt in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(tmp / "cache"))
                 out = subprocess.run([sys.executable, "-c", WORKLOAD, str(a.particles), str(a.steps),
-                                      str(a.threads)], env=env, capture_output=True, text=True)
+                                      str(a.threads), str(a.warmup)], env=env, capture_output=True, text=True)
                 if out.returncode:
                     print(f"{rev}: failed\n{out.stderr[-2000:]}")
                     return 1
@@ -77,7 +79,8 @@ def main() -> int:
             med = statistics.median(times[rev])
             runs = ", ".join(f"{t:.2f}" for t in times[rev])
             print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.2f}x")
-        print(f"particles {res['n']}, threads {a.threads}, {a.steps} steps x {a.rounds} rounds")
+        print(f"particles {res['n']}, threads {a.threads}, {a.steps} steps after {a.warmup} x "
+              f"{a.rounds} rounds")
     finally:
         for wt in trees.values():
             subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(wt)],

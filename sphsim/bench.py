@@ -293,13 +293,13 @@ def _step_untimed(st, dt_rule):
     passes in the same order. Checked against Stepper.step (bit-identical state
     after one step from the same state) before it is used."""
     n, prm = st.n, st.prm
-    st.build_grid()
-    st.density()
-    amax2, vmax2 = st.passes["forces"](st.pos, st.vel, st.rho, st.prs, n, st.nbr, st.nn, prm,
-                                       st.acc)
+    build = st.stale
+    if build:
+        st.build_grid()
+    st.density(build)
+    amax2, vmax2 = st.forces()
     dt = dt_rule(float(amax2), float(vmax2))
-    nbad = st.passes["update"](st.pos, st.vel, st.acc, st.rho, n, st.dtype.type(dt), prm,
-                               st.obst, st.flags)
+    nbad = st.update(dt)
     return dt, nbad
 
 
@@ -392,7 +392,8 @@ class _Timing:
 
     def __init__(self, sim):
         self.sim = sim
-        self.walls, self.inner, self.phases, self.sims, self.pairs, self.untimed = ([] for _ in range(6))
+        (self.walls, self.inner, self.phases, self.sims, self.pairs, self.untimed,
+         self.builds) = ([] for _ in range(7))
 
     def first_steps(self):
         clock = time.perf_counter
@@ -418,6 +419,7 @@ class _Timing:
         for k in st.phase_time:
             st.phase_time[k] = 0.0
         sim.wall_steps = 0.0
+        b0 = st.builds
         t_sim = sim.time
         t0 = clock()
         done = 0
@@ -433,6 +435,7 @@ class _Timing:
         self.phases.append({k: v / steps for k, v in st.phase_time.items()})
         self.sims.append((sim.time - t_sim) / wall)
         self.pairs.append(int(st.nn[:st.n].sum()))
+        self.builds.append(st.builds - b0)
         return steps
 
     def block_untimed(self, state, steps):
@@ -518,6 +521,7 @@ def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time:
     row["pair_interactions_per_s"] = p * 1e3 / ms
     row["mean_neighbours"] = p / n
     row["sim_s_per_wall_s"] = float(np.median(tm.sims))
+    row["steps_per_build"] = float(np.sum(ran) / max(np.sum(tm.builds), 1))
     row["dt_s"] = float(sim.last_dt)
     fused = tuple(st.phase_time)
     for k in fused:
@@ -565,7 +569,7 @@ def columns() -> list[str]:
     return (["particles_requested", "particles", "threads", "precision", "dim", "steps", "repeat",
              "jit_compile_s", "first_step_s", "compile_s", "jit", "ms_per_step", "ms_min", "ms_max", "ms_q1",
              "ms_q3", "steps_per_s", "particle_steps_per_s", "pair_interactions_per_s",
-             "mean_neighbours", "sim_s_per_wall_s", "dt_s"]
+             "mean_neighbours", "sim_s_per_wall_s", "steps_per_build", "dt_s"]
             + [f"fused_{k}_ms" for k in FUSED_PHASES]
             + ["step_ms", "fused_coverage", "untimed_ms_per_step", "timer_overhead_pct",
                "clock_cost_pct"]
@@ -837,8 +841,8 @@ ACCURACY_KNOBS = [
     ("fluid.h_ratio", "=", [1.5, 2.0, 2.5, 3.0]),
     ("eos.sound_speed", "x", [0.5, 2.0]),
     ("scene.precision", "=", ["float32", "float64"]),
-    ("kernel.density", "=", ["poly6", "paper16"]),
-    ("kernel.gradient", "=", ["spiky", "spiky_paper"]),
+    ("kernel.density", "=", ["wendland", "poly6", "paper16"]),
+    ("kernel.gradient", "=", ["density", "spiky", "spiky_paper"]),
 ]
 QUICK_KNOBS = [("time.cfl", "=", [0.5]), ("fluid.spacing", "x", [2.0])]  # no new compilation
 PROBLEMS = ("tank2d", "martin_moyce_2d")

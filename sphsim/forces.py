@@ -28,6 +28,7 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
+from .grid import min_image, walls_of
 from .jit import jit, pjit
 from .kernels import g_paper16, g_poly6, g_spiky, g_spiky_paper, g_wendland, lap_visc
 
@@ -45,6 +46,21 @@ def grad(r, prm, kind):
     if kind == 4:
         return g_wendland(r, prm[L.H], prm[L.CW])
     return g_spiky(r, prm[L.H], prm[L.CG])
+
+
+@jit
+def grad_over_r(r, prm, kind):
+    """|grad W| / r of the pressure-gradient kernel (kinds as `grad`), without a
+    division where the kernel allows: Wendland C2 20 C (1 - q)^3 / h^2, poly6
+    6 C (h^2 - r^2)^2."""
+    if kind == 4:
+        q = min(r * prm[L.IH], r * 0 + 1)
+        d = 1 - q
+        return 20 * prm[L.CW] * prm[L.IH2] * d * d * d
+    if kind == 2:
+        d = max(prm[L.H2] - r * r, r * 0)
+        return 6 * prm[L.CW] * d * d
+    return grad(r, prm, kind) / r
 
 
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
@@ -66,9 +82,11 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
     JMASK = L.JMASK
     JBITS = L.JBITS
+    SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (pack_pass)
 
     @pjit
-    def force_pass(pos, vel, rho, prs, n, nbr, nn, prm, acc):
+    def force_pass(pos, vel, rho, rinv, prs, pk, n, nbr, nn, prm, acc):
+        """pk: the packed particle rows (pack_pass), one cache line per neighbour."""
         amax = prm[0] * 0
         vmax = prm[0] * 0
         h = prm[L.H]
@@ -88,29 +106,21 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
             vyi = vel[1, i]
             vzi = vel[2, i] if DIM == 3 else xi * 0
             rhoi = rho[i]
+            rinvi = rinv[i]
             pi = prs[i]
-            wx = xi * 0
-            wy = xi * 0
-            wz = xi * 0
-            if MIRROR:  # the same nearest-wall choice as the density pass
-                if not P0:
-                    wx = prm[L.DLO] if xi - prm[L.DLO] < h else prm[L.DHI]
-                if not P1:
-                    wy = prm[L.DLO + 1] if yi - prm[L.DLO + 1] < h else prm[L.DHI + 1]
-                if DIM == 3 and not P2:
-                    wz = prm[L.DLO + 2] if zi - prm[L.DLO + 2] < h else prm[L.DHI + 2]
+            wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)  # as the density passes
             ax = xi * 0
             ay = xi * 0
             az = xi * 0
             for k in range(nn[i]):
                 e = nbr[i, k]
-                j = e & JMASK
-                xj = pos[0, j]
-                yj = pos[1, j]
-                zj = pos[2, j] if DIM == 3 else xi * 0
-                vxj = vel[0, j]
-                vyj = vel[1, j]
-                vzj = vel[2, j] if DIM == 3 else xi * 0
+                j = np.uint32(e & JMASK)  # unsigned: no negative-index wraparound per load
+                xj = pk[j, 0]
+                yj = pk[j, 1]
+                zj = pk[j, 2] if DIM == 3 else xi * 0
+                vxj = pk[j, DIM]
+                vyj = pk[j, DIM + 1]
+                vzj = pk[j, DIM + 2] if DIM == 3 else xi * 0
                 if MIRROR:
                     S = e >> JBITS
                     if S != 0:
@@ -124,22 +134,15 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                             zj = 2 * wz - zj
                             vzj = -vzj
                         if NOSLIP:
-                            vxj = -vel[0, j]
-                            vyj = -vel[1, j]
+                            vxj = -pk[j, DIM]
+                            vyj = -pk[j, DIM + 1]
                             if DIM == 3:
-                                vzj = -vel[2, j]
+                                vzj = -pk[j, DIM + 2]
                 dx = xi - xj
                 dy = yi - yj
                 dz = zi - zj
-                if P0:
-                    dx -= lx * np.round(dx / lx)
-                if P1:
-                    dy -= ly * np.round(dy / ly)
-                if DIM == 3 and P2:
-                    dz -= lz * np.round(dz / lz)
-                r2 = dx * dx + dy * dy + dz * dz
-                rhoj = rho[j]
-                inv = 1 / (rhoi * rhoj)
+                dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
+                inv = rinvi * pk[j, SRINV]
                 if r2 > tiny2:
                     r = np.sqrt(r2)
                 elif j == i and e == j:  # i itself (it is in its own list)
@@ -150,7 +153,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     dz = dx * 0
                     r = abs(dx)
                 if PRESSURE:
-                    f = m * (pi + prs[j]) * inv * grad(r, prm, GRADK) / r
+                    f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, prm, GRADK)
                     ax += f * dx
                     ay += f * dy
                     az += f * dz
@@ -160,7 +163,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ay += f * (vyj - vyi)
                     az += f * (vzj - vzi)
                 if MORRIS:
-                    f = m * nu * (rhoi + rhoj) * inv * grad(r, prm, MORRISK) * r / (r2 + eta2)
+                    rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (1 / rinvi + 1 / pk[j, SRINV])
+                    f = m * nu * rsum * inv * grad(r, prm, MORRISK) * r / (r2 + eta2)
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)
@@ -184,6 +188,25 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
         return amax, vmax
 
     return force_pass
+
+
+PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
+
+
+@pjit
+def pack_pass(pos, vel, prs, rinv, rho, n, pk):
+    """pk[i] = (position, velocity, pressure, 1/rho, rho) of particle i: what the
+    force pass reads of a neighbour, in one row (one cache line in float32, where
+    separate arrays cost eight). 3D holds no rho: 1/rho serves (Morris: rho = 1/(1/rho))."""
+    dim = pos.shape[0]
+    for i in prange(n):
+        for a in range(dim):
+            pk[i, a] = pos[a, i]
+            pk[i, dim + a] = vel[a, i]
+        pk[i, 2 * dim] = prs[i]
+        pk[i, 2 * dim + 1] = rinv[i]
+        if dim == 2:
+            pk[i, 2 * dim + 2] = rho[i]
 
 
 @pjit

@@ -1,8 +1,14 @@
-"""Uniform grid: binning by counting sort, reordering, and the fused
-density + neighbour-list pass (the paper's Algorithm 1).
+"""Uniform grid: binning by counting sort, reordering, the neighbour search
+and the density pass over the neighbour lists.
+
+The paper's Algorithm 1 sums the density inside the neighbour search. Here the
+search builds lists that are kept over several steps (a Verlet skin,
+kernel.skin), and the density is a pass over the lists, right after a build
+and on every step between builds; summing inside the search measured slower
+(the search visits 4-6 candidates per list entry; benchmarks/PERF_LOG.md).
 
 The grid covers the particles' bounding box (the whole axis where periodic),
-not the empty domain, with cells of at least h; when that box would need more
+not the empty domain, with cells of at least the list cutoff (1 + skin) h; when that box would need more
 cells than `max_cells` the cells grow, so memory follows the particle count,
 never the domain's volume. Particles are reordered by cell every step
 (stable counting sort), so neighbours sit close in memory and the order, and
@@ -136,17 +142,6 @@ def kern(r2, prm, paper16):
     return d * d * d
 
 
-@jit
-def gap(f, o, cs):
-    """Distance along one axis from a particle at fraction f of its cell to the
-    cell o steps away (cells of size cs); 0 for its own cell."""
-    if o > 0:
-        return (o - f) * cs
-    if o < 0:
-        return (f + (-o - 1)) * cs
-    return f * 0
-
-
 @pjit
 def assign_cells(pos, n, gi, gf, cell):
     dim = pos.shape[0]
@@ -195,157 +190,251 @@ def gather_int(src, perm, n, dst):
         dst[k] = src[perm[k]]
 
 
-def build_density_pass(ch: L.Choices, with_eos: bool):
-    """The fused neighbour search + density pass for one set of choices.
+@jit
+def nearer_wall(x, lo, hi):
+    """The wall a particle at x mirrors across on one axis: the nearer of the two."""
+    return lo if x - lo < hi - x else hi
 
-    Cells are at least h / R wide (R = layout.REACH), so the stencil is
-    (2R+1)^dim cells; the 2R+1 cells of a row along x are contiguous in the
-    sorted order and are scanned as one range. With `with_eos` the pressure is
-    computed in the same pass (the production step); without, the equation of
-    state is its own phase (the paper's phase breakdown)."""
+
+@jit
+def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
+    """The nearer wall on each non-periodic axis (0 on periodic ones): the
+    positions a particle's ghost entries are mirrored across."""
+    wx = xi * 0
+    wy = xi * 0
+    wz = xi * 0
+    if not P0:
+        wx = nearer_wall(xi, prm[L.DLO], prm[L.DHI])
+    if not P1:
+        wy = nearer_wall(yi, prm[L.DLO + 1], prm[L.DHI + 1])
+    if DIM == 3 and not P2:
+        wz = nearer_wall(zi, prm[L.DLO + 2], prm[L.DHI + 2])
+    return wx, wy, wz
+
+
+@jit
+def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
+    """The separation wrapped to the nearest image on periodic axes, and its square."""
+    if P0:
+        dx -= lx * np.round(dx / lx)
+    if P1:
+        dy -= ly * np.round(dy / ly)
+    if DIM == 3 and P2:
+        dz -= lz * np.round(dz / lz)
+    return dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
+@jit
+def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, hc2, DIM, P0, P1, P2):
+    """Append to row i of nbr every particle j closer than sqrt(hc2) to the point
+    (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
+    returns the new count (which may pass the row's end: then kl, the last slot,
+    is overwritten and the caller grows the list). Only the cells within the
+    cutoff are visited: whole layers and rows are culled by their distance, and
+    the cells of a row along x within the remaining distance are one contiguous
+    range of the sorted order. The point may lie outside the grid (a particle's
+    mirror image across a wall): cells are clipped to the grid."""
+    nx, ny, nz = gi[0], gi[1], gi[2]
+    lx, ly, lz = gf[6], gf[7], gf[8]
+    tx = (px - gf[0]) * gf[3]
+    ty = (py - gf[1]) * gf[4]
+    tz = (pz - gf[2]) * gf[5] if DIM == 3 else ty * 0
+    csy = 1 / gf[4] if gf[4] > 0 else ty * 0
+    csz = 1 / gf[5] if gf[5] > 0 else ty * 0
+    hc = np.sqrt(hc2)
+    # the cells along y and z; on a periodic axis with fewer cells than the range,
+    # every cell once (wrapping would visit one twice), unculled along that axis
+    ya = int(np.floor(ty - hc * gf[4]))
+    yb = int(np.floor(ty + hc * gf[4]))
+    ally = False
+    if not P1:
+        ya = max(ya, 0)
+        yb = min(yb, ny - 1)
+    elif yb - ya + 1 >= ny:
+        ya, yb, ally = 0, ny - 1, True
+    za, zb = 0, 0
+    allz = False
+    if DIM == 3:
+        za = int(np.floor(tz - hc * gf[5]))
+        zb = int(np.floor(tz + hc * gf[5]))
+        if not P2:
+            za = max(za, 0)
+            zb = min(zb, nz - 1)
+        elif zb - za + 1 >= nz:
+            za, zb, allz = 0, nz - 1, True
+    for czu in range(za, zb + 1):
+        czz = czu
+        gz = ty * 0  # distance from the point to this layer of cells along z
+        if DIM == 3:
+            if P2:
+                czz = (czu % nz + nz) % nz
+            if not allz:
+                gz = max(max(czu - tz, tz - (czu + 1)), gz) * csz
+        for cyu in range(ya, yb + 1):
+            cyy = (cyu % ny + ny) % ny if P1 else cyu
+            gy = ty * 0
+            if not ally:
+                gy = max(max(cyu - ty, ty - (cyu + 1)), gy) * csy
+            rem = hc2 - gy * gy - gz * gz
+            if rem <= 0:  # this row of cells lies beyond the cutoff
+                continue
+            rx = np.sqrt(rem) * gf[3]
+            xa = int(np.floor(tx - rx))
+            xb = int(np.floor(tx + rx))
+            if not P0:
+                xa = max(xa, 0)
+                xb = min(xb, nx - 1)
+                if xa > xb:
+                    continue
+            elif xb - xa + 1 >= nx:
+                xa, xb = 0, nx - 1
+            row = (czz * ny + cyy) * nx
+            for cxu in range(xa, xb + 1) if P0 else range(0, 1):
+                if P0:
+                    c0 = row + (cxu % nx + nx) % nx
+                    s = cstart[c0]
+                    e = cstart[c0 + 1]
+                else:
+                    s = cstart[row + xa]
+                    e = cstart[row + xb + 1]
+                for j in range(s, e):
+                    dx = px - pos[0, j]
+                    dy = py - pos[1, j]
+                    dz = pz - pos[2, j] if DIM == 3 else dx * 0
+                    dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
+                    # branch-free compaction: write always, advance if inside
+                    nbr[i, min(k, kl)] = j | tag
+                    k += r2 < hc2
+    return k
+
+
+def build_search_pass(ch: L.Choices):
+    """The neighbour search for one set of choices: each particle's list of the
+    particles (and wall ghosts) closer than the list cutoff (1 + skin) h, in
+    nbr[i, :nl[i]]; the positions are copied to `ref` (the skin test measures
+    motion from them).
+
+    Cells are at least (1 + skin) h / R wide (R = layout.REACH), so a point's
+    candidates lie in the (2R+1)^dim cells around it (scan_point). A particle
+    within the cutoff of a wall also lists the real particles near each of its
+    mirror images (across the walls in each nonempty subset S of those axes): j
+    near i's image is j's image near i, the entry j | (S << 28). Searching around
+    the image visits only the cells by the wall, where testing every candidate
+    of i's own stencil against every image cost a third of the search
+    (benchmarks/PERF_LOG.md)."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
-    PAPER16 = ch.density_kernel  # 0 poly6, 1 paper16, 2 wendland
-    R = L.REACH
-    EOS = with_eos
-    TAIT = ch.eos == L.EOS_TAIT
-    CLAMP = ch.clamp
+    JBITS = L.JBITS
 
     @pjit
-    def density_pass(pos, n, cstart, gi, gf, prm, nbr, nn, rho, prs):
-        """rho[i] = sum_j m W(r_ij) over neighbours and wall ghosts; nbr[i, :nn[i]] the list.
-        Returns the largest neighbour count (a count above nbr.shape[1] means overflow)."""
+    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, ref):
+        """Returns the longest list (one at or above nbr.shape[1] means overflow)."""
         kcap = nbr.shape[1]
-        h = prm[L.H]
-        h2 = prm[L.H2]
-        mc = prm[L.MASS] * prm[L.CW]
-        nx, ny, nz = gi[0], gi[1], gi[2]
-        lx, ly, lz = gf[6], gf[7], gf[8]
+        kl = kcap - 1
+        hc = prm[L.HC]
+        hc2 = prm[L.HC2]
         kmax = 0
         for i in prange(n):
             xi = pos[0, i]
             yi = pos[1, i]
             zi = pos[2, i] if DIM == 3 else xi * 0
-            tx = (xi - gf[0]) * gf[3]
-            ty = (yi - gf[1]) * gf[4]
-            tz = (zi - gf[2]) * gf[5] if DIM == 3 else ty * 0
-            cy = cell_coord(yi, gf[1], gf[4], ny)
-            cz = cell_coord(zi, gf[2], gf[5], nz) if DIM == 3 else 0
-            fy = ty - cy  # position inside its cell, in cell units
-            fz = tz - cz
-            csy = 1 / gf[4] if gf[4] > 0 else ty * 0
-            csz = 1 / gf[5] if gf[5] > 0 else ty * 0
-            # nearest wall on each non-periodic axis, if within h
-            mask = 0
-            wx = xi * 0
-            wy = xi * 0
-            wz = xi * 0
+            ref[0, i] = xi
+            ref[1, i] = yi
+            if DIM == 3:
+                ref[2, i] = zi
+            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, hc2, DIM, P0, P1, P2)
             if MIRROR:
+                # the nearer wall on each non-periodic axis, mirrored across if within the cutoff
+                mask = 0
+                mx, my, mz = xi, yi, zi  # i's image across every wall in the mask
                 if not P0:
-                    if xi - prm[L.DLO] < h:
+                    w = nearer_wall(xi, prm[L.DLO], prm[L.DHI])
+                    if abs(xi - w) < hc:
                         mask |= 1
-                        wx = prm[L.DLO]
-                    elif prm[L.DHI] - xi < h:
-                        mask |= 1
-                        wx = prm[L.DHI]
+                        mx = 2 * w - xi
                 if not P1:
-                    if yi - prm[L.DLO + 1] < h:
+                    w = nearer_wall(yi, prm[L.DLO + 1], prm[L.DHI + 1])
+                    if abs(yi - w) < hc:
                         mask |= 2
-                        wy = prm[L.DLO + 1]
-                    elif prm[L.DHI + 1] - yi < h:
-                        mask |= 2
-                        wy = prm[L.DHI + 1]
+                        my = 2 * w - yi
                 if DIM == 3 and not P2:
-                    if zi - prm[L.DLO + 2] < h:
+                    w = nearer_wall(zi, prm[L.DLO + 2], prm[L.DHI + 2])
+                    if abs(zi - w) < hc:
                         mask |= 4
-                        wz = prm[L.DLO + 2]
-                    elif prm[L.DHI + 2] - zi < h:
-                        mask |= 4
-                        wz = prm[L.DHI + 2]
-            acc = xi * 0
-            k = 0
-            kl = kcap - 1
-            zlo, zhi = (-R, R + 1) if DIM == 3 else (0, 1)
-            for oz in range(zlo, zhi):
-                czz = cz + oz
-                gz = ty * 0  # distance from i to this layer of cells along z
-                if DIM == 3:
-                    if P2:
-                        czz = (czz + nz) % nz
-                    elif czz < 0 or czz >= nz:
-                        continue
-                    gz = gap(fz, oz, csz)
-                for oy in range(-R, R + 1):
-                    cyy = cy + oy
-                    if P1:
-                        cyy = (cyy + ny) % ny
-                    elif cyy < 0 or cyy >= ny:
-                        continue
-                    gy = gap(fy, oy, csy)
-                    rem = h2 - gy * gy - gz * gz
-                    if rem <= 0:  # this row of cells lies farther than h
-                        continue
-                    # the cells of the row within sqrt(rem) of xi along x
-                    rx = np.sqrt(rem) * gf[3]
-                    xa = int(np.floor(tx - rx))
-                    xb = int(np.floor(tx + rx))
-                    if not P0:
-                        xa = max(xa, 0)
-                        xb = min(xb, nx - 1)
-                    row = (czz * ny + cyy) * nx
-                    for cxu in range(xa, xb + 1) if P0 else range(0, 1):
-                        if P0:
-                            c0 = row + (cxu % nx + nx) % nx
-                            s = cstart[c0]
-                            e = cstart[c0 + 1]
-                        else:
-                            s = cstart[row + xa]
-                            e = cstart[row + xb + 1]
-                        for j in range(s, e):
-                            dx = xi - pos[0, j]
-                            dy = yi - pos[1, j]
-                            dz = zi - pos[2, j] if DIM == 3 else dx * 0
-                            if P0:
-                                dx -= lx * np.round(dx / lx)
-                            if P1:
-                                dy -= ly * np.round(dy / ly)
-                            if DIM == 3 and P2:
-                                dz -= lz * np.round(dz / lz)
-                            r2 = dx * dx + dy * dy + dz * dz
-                            # branch-free compaction: write always, advance if inside h
-                            # (i itself is in its own list; the force pass skips it)
-                            acc += kern(r2, prm, PAPER16)
-                            nbr[i, min(k, kl)] = j
-                            k += r2 < h2
-                            if MIRROR and mask != 0:
-                                # distance to j's mirror image across the walls in S
-                                # (mirroring axis a changes r^2 by q_a = m_a^2 - d_a^2)
-                                mx = xi + pos[0, j] - 2 * wx
-                                my = yi + pos[1, j] - 2 * wy
-                                mz = (zi + pos[2, j] - 2 * wz) if DIM == 3 else dx * 0
-                                qx = mx * mx - dx * dx
-                                qy = my * my - dy * dy
-                                qz = mz * mz - dz * dz
-                                S = mask
-                                while S != 0:  # the nonempty subsets of mask, branch-free inside
-                                    g2 = r2
-                                    if S & 1:
-                                        g2 += qx
-                                    if S & 2:
-                                        g2 += qy
-                                    if S & 4:
-                                        g2 += qz
-                                    acc += kern(g2, prm, PAPER16)
-                                    nbr[i, min(k, kl)] = j | (S << L.JBITS)
-                                    k += g2 < h2
-                                    S = (S - 1) & mask
-            r = mc * acc
-            rho[i] = r
-            if EOS:
-                prs[i] = pressure(r, prm, TAIT, CLAMP)
-            nn[i] = min(k, kcap)
+                        mz = 2 * w - zi
+                S = mask
+                while S != 0:  # the nonempty subsets of mask
+                    k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
+                                   mz if S & 4 else zi, S << JBITS, i, k, kl, nbr, cstart, gi, gf,
+                                   hc2, DIM, P0, P1, P2)
+                    S = (S - 1) & mask
+            nl[i] = min(k, kcap)
             kmax = max(kmax, k)
         return kmax
 
-    return density_pass
+    return search_pass
+
+
+def build_list_density_pass(ch: L.Choices, with_eos: bool):
+    """The density between list builds: the same sum over the kept list (entries
+    beyond h add exactly zero), reordering each row in place so that the entries
+    now closer than h come first (nn[i] of them) for the force pass. With
+    `with_eos` the pressure is computed in the same pass."""
+    DIM = ch.dim
+    P0, P1, P2 = ch.periodic
+    MIRROR = ch.mirror
+    PAPER16 = ch.density_kernel
+    EOS = with_eos
+    TAIT = ch.eos == L.EOS_TAIT
+    CLAMP = ch.clamp
+    JMASK = L.JMASK
+    JBITS = L.JBITS
+
+    @pjit
+    def list_density_pass(pos, n, prm, nbr, nn, nl, rho, rinv, prs):
+        h2 = prm[L.H2]
+        mc = prm[L.MASS] * prm[L.CW]
+        lx = prm[L.DHI] - prm[L.DLO]
+        ly = prm[L.DHI + 1] - prm[L.DLO + 1]
+        lz = prm[L.DHI + 2] - prm[L.DLO + 2]
+        for i in prange(n):
+            xi = pos[0, i]
+            yi = pos[1, i]
+            zi = pos[2, i] if DIM == 3 else xi * 0
+            wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
+            acc = xi * 0
+            c = 0
+            for k in range(nl[i]):
+                e = nbr[i, k]
+                j = e & JMASK
+                xj = pos[0, j]
+                yj = pos[1, j]
+                zj = pos[2, j] if DIM == 3 else xi * 0
+                if MIRROR:
+                    S = e >> JBITS
+                    if S != 0:
+                        if S & 1:
+                            xj = 2 * wx - xj
+                        if S & 2:
+                            yj = 2 * wy - yj
+                        if DIM == 3 and S & 4:
+                            zj = 2 * wz - zj
+                dx = xi - xj
+                dy = yi - yj
+                dz = zi - zj
+                dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
+                acc += kern(r2, prm, PAPER16)
+                # branch-free partition: swap entry k with slot c, advance c if inside h
+                f = nbr[i, c]
+                nbr[i, c] = e
+                nbr[i, k] = f
+                c += r2 < h2
+            r = mc * acc
+            rho[i] = r
+            rinv[i] = 1 / r
+            if EOS:
+                prs[i] = pressure(r, prm, TAIT, CLAMP)
+            nn[i] = c
+
+    return list_density_pass

@@ -29,9 +29,12 @@ def build_update_pass(ch: L.Choices):
     OBST = ch.obstacles
 
     @pjit
-    def update_pass(pos, vel, acc, rho, n, dt, prm, obst, flags):
-        """Advance, apply walls and obstacles, flag bad particles; return how many."""
+    def update_pass(pos, vel, acc, rho, n, dt, prm, obst, flags, ref):
+        """Advance, apply walls and obstacles, flag bad particles; return how many, and
+        the largest squared distance a particle now lies from its place at the last
+        neighbour-list build (ref; the minimum image on periodic axes)."""
         rest = prm[L.REST]
+        dmax = prm[0] * 0
         delta = prm[L.DELTA]
         vmax2 = prm[L.VMAX2]
         rhomax = prm[L.RHOMAX]
@@ -90,6 +93,16 @@ def build_update_pass(ch: L.Choices):
                             pos[ba, i] = obst[b, 1, ba] + delta
                             if vel[ba, i] < 0:
                                 vel[ba, i] = -rest * vel[ba, i]
+            d2 = pos[0, i] * 0
+            for a in range(DIM):
+                d = pos[a, i] - ref[a, i]
+                if PER[a]:
+                    span = prm[L.DHI + a] - prm[L.DLO + a]
+                    d -= span * np.round(d / span)
+                d2 += d * d
+            if not (d2 == d2):  # a NaN position counts as moved (the watch stops the run)
+                d2 = np.inf
+            dmax = max(dmax, d2)
             code = 0
             if not ok:
                 code = 1
@@ -100,6 +113,6 @@ def build_update_pass(ch: L.Choices):
             flags[i] = code
             if code != 0:
                 nbad += 1
-        return nbad
+        return nbad, dmax
 
     return update_pass

@@ -10,6 +10,10 @@ share compiled (and cached) code.
 
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
+Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
+(1 + kernel.skin) h at the last build, those closer than h first (nbr[i, :nn[i]]),
+so the force pass reads only those. The nearest wall on an axis is the nearer
+of the two (the same rule in every pass), mirrored across when within the cutoff.
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ DLO = 14  # 14, 15, 16: domain low corner
 DHI = 17  # 17, 18, 19: domain high corner
 G = 20  # 20, 21, 22: gravity
 REST, DELTA, VMAX2, RHOMAX, IH2 = 23, 24, 25, 26, 27
-NPRM = 28
+HC, HC2, SKIN2 = 28, 29, 30  # list cutoff (1 + skin) h, its square, (skin h / 2)^2
+IH = 31  # 1 / h
+NPRM = 32
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -72,7 +78,9 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     dim, h = sc.dim, sc["fluid.h"]
     c = kernels.constants(dim, h)
     prm = np.zeros(NPRM, dtype=np.float64)
-    prm[H], prm[H2], prm[H16], prm[IH2] = h, h * h, h**1.6, 1 / (h * h)
+    prm[H], prm[H2], prm[H16], prm[IH2], prm[IH] = h, h * h, h**1.6, 1 / (h * h), 1 / h
+    skin = sc["kernel.skin"] * h
+    prm[HC], prm[HC2], prm[SKIN2] = h + skin, (h + skin) ** 2, (skin / 2) ** 2
     prm[MASS] = sc["fluid.mass"]
     prm[CW] = c["poly6"]
     # "density" uses the density kernel's constant (CW); CG stays spiky's (Morris viscosity)

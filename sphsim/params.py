@@ -118,6 +118,13 @@ PARAMS: tuple[Param, ...] = (
       "grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), which with poly6 densities creates energy in "
       "violent flows and is unstable at h_ratio >= 2.5; or 'spiky_paper', the paper's eq. 15 "
       "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
+    P("kernel", "skin", "float", "-", 0.15,
+      "Verlet skin, as a fraction of h: the neighbour list holds the pairs closer than "
+      "(1 + skin) h and is rebuilt (grid, sort, search) only once some particle has moved "
+      "skin h / 2 since the last build, or after a frame is written; in between each step "
+      "recomputes distances over the list. Results equal to round-off for any skin; 0 searches "
+      "every step (the paper's scheme). Larger skins rebuild less often but hold longer lists.",
+      lo=0.0, hi=1.0),
     # eos
     P("eos", "model", "str", "-", "tait",
       "Equation of state: 'linear' p = k (rho - rho0) (the paper's eq. 11), or 'tait' "

@@ -90,7 +90,8 @@ class Simulation:
         self.lattice_neighbours = lat
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
         self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
-                               int(1.5 * lat) + 8, obst, phased=phased)
+                               int(1.2 * lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
+                               phased=phased)
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -286,6 +287,9 @@ class Simulation:
         if not failed:
             self.frames += 1
             self.next_frame = self.frames * self.scene["output.interval"]
+            # the next step rebuilds the neighbour lists, as a --resume from this frame's
+            # checkpoint will, so the two stay bit for bit equal
+            self.stepper.stale = True
         if writer is None:
             return
         t0 = time.perf_counter()
@@ -307,6 +311,7 @@ class Simulation:
         n = int(meta[2])
         s.n = n
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
+        s.stale = True
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
         self._energy = None  # the energy watch takes its reference anew

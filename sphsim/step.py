@@ -1,11 +1,20 @@
 """One solver step, assembled from the passes the scene's choices compile.
 
 Phases (the paper's Figures 3-4, plus the grid): grid (bounding box, cells,
-counting sort, reorder), density (fused neighbour search + density), pressure
+counting sort, reorder), density (neighbour search + density), pressure
 (equation of state), pressure_force, viscosity_force (absent when the scene
 has no viscosity), external (gravity, time-step maxima), update (symplectic
 Euler, walls, obstacles, watch). Each phase is one jitted call; the time of
 each is taken around it, which costs two clock reads per phase per step.
+
+Neighbour lists are kept over steps (a Verlet list with a skin of
+kernel.skin x h): the grid is built, the particles sorted and the
+neighbour search run only when the list is stale: some particle has
+moved half the skin since the last build (measured in the update pass), or
+the state was set from outside (start, resume, emitted particles, a written
+frame: so a run and its --resume rebuild at the same steps and stay bit for
+bit equal). Other steps sum the density over the kept lists. The grid and
+density phases therefore include the builds, averaged over the steps.
 
 All arrays are allocated here, once; a step allocates nothing (the neighbour
 list grows, rarely, when a compressed state has more neighbours than it holds).
@@ -37,7 +46,8 @@ def compiled_passes(ch: L.Choices, phased: bool = False):
     are grouped differently)."""
     visc = ch.visc != L.VISC_NONE
     passes = {"update": integrator.build_update_pass(ch),
-              "density": grid.build_density_pass(ch, with_eos=not phased)}
+              "search": grid.build_search_pass(ch),
+              "density": grid.build_list_density_pass(ch, with_eos=not phased)}
     if phased:
         passes["eos"] = eos.build_eos_pass(ch)
         passes["pressure_force"] = forces.build_force_pass(ch, True, False, False)
@@ -71,11 +81,17 @@ class Stepper:
         self.pos[:, :n], self.vel[:, :n], self.ids[:n] = pos, vel, ids
         self.acc = np.zeros((dim, cap), dt)
         self.rho = np.zeros(cap, dt)
+        self.rinv = np.zeros(cap, dt)  # 1 / rho (the force pass multiplies)
+        self.pk = np.zeros((cap, forces.PACK_WIDTH), dt)  # packed rows for the force pass
         self.prs = np.zeros(cap, dt)
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        self.nn = np.zeros(cap, np.int32)
+        self.nn = np.zeros(cap, np.int32)  # neighbours closer than h: nbr[i, :nn[i]]
+        self.nl = np.zeros(cap, np.int32)  # the whole list (within the skin): nbr[i, :nl[i]]
+        self.ref = np.zeros((dim, cap), dt)  # positions at the last list build
+        self.stale = True  # the list must be rebuilt before the next density
+        self.builds = 0  # list builds so far
         self.nbr = np.zeros((cap, max(8, int(neighbours_hint))), np.int32)
         self.max_cells = max(2 * cap, 1024)
         self.cstart = np.zeros(self.max_cells + 1, np.int32)
@@ -84,7 +100,7 @@ class Stepper:
         self.gi = np.zeros(4, np.int64)
         self.gf = np.zeros(9, np.float64)
         self.periodic = np.array(ch.periodic, np.bool_)
-        self.cell_min = float(prm[L.H]) / L.REACH
+        self.cell_min = float(prm[L.HC]) / L.REACH
         self.dlo = prm[L.DLO:L.DLO + 3].astype(np.float64)
         self.dhi = prm[L.DHI:L.DHI + 3].astype(np.float64)
         self.obst = np.ascontiguousarray(obstacles, dtype=dt).reshape(-1, 2, dim)
@@ -110,17 +126,42 @@ class Stepper:
         self.vel, self.vel_b = self.vel_b, self.vel
         self.ids, self.ids_b = self.ids_b, self.ids
 
-    def density(self):
-        dens = self.passes["density"]
-        while True:
-            kmax = dens(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr, self.nn,
-                        self.rho, self.prs)
-            self.kmax = kmax
-            if kmax < self.nbr.shape[1]:  # full is too full: the pass writes one slot past the end
-                return
-            # more neighbours than the list holds (a compressed state): grow and redo
-            self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)
-            self.grows += 1
+    def density(self, build: bool = True):
+        """The density (and, in the production step, the pressure) over the neighbour
+        lists; with `build` the lists are built first (after build_grid)."""
+        if build:
+            search = self.passes["search"]
+            self.builds += 1
+            self.stale = False
+            while True:
+                kmax = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr,
+                              self.nl, self.ref)
+                self.kmax = kmax
+                if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
+                    break
+                # more entries than the list holds (a compressed state): grow and redo
+                self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)
+                self.grows += 1
+        self.passes["density"](self.pos, self.n, self.prm, self.nbr, self.nn, self.nl, self.rho,
+                               self.rinv, self.prs)
+
+    def forces(self):
+        """Pressure, viscosity and gravity accelerations (production step); returns the
+        maxima of |a|^2 and |v|^2 for the time step."""
+        n = self.n
+        forces.pack_pass(self.pos, self.vel, self.prs, self.rinv, self.rho, n, self.pk)
+        return self.passes["forces"](self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n,
+                                     self.nbr, self.nn, self.prm, self.acc)
+
+    def update(self, dt) -> int:
+        """Advance by dt; mark the list stale once a particle has moved half the skin.
+        Returns the number of particles the watch flagged."""
+        nbad, d2 = self.passes["update"](self.pos, self.vel, self.acc, self.rho, self.n,
+                                         self.dtype.type(dt), self.prm, self.obst, self.flags,
+                                         self.ref)
+        if not d2 <= self.prm[L.SKIN2]:
+            self.stale = True
+        return nbad
 
     def neighbour_pass(self):
         """Grid, density and pressure only (the start-up summary and frame 0)."""
@@ -138,16 +179,16 @@ class Stepper:
         clock = time.perf_counter
         n, prm = self.n, self.prm
         t0 = clock()
-        self.build_grid()
+        build = self.stale
+        if build:
+            self.build_grid()
         t1 = clock()
-        self.density()
+        self.density(build)
         t2 = clock()
-        amax2, vmax2 = self.passes["forces"](self.pos, self.vel, self.rho, self.prs, n, self.nbr,
-                                             self.nn, prm, self.acc)
+        amax2, vmax2 = self.forces()
         dt = dt_rule(float(amax2), float(vmax2))
         t3 = clock()
-        nbad = self.passes["update"](self.pos, self.vel, self.acc, self.rho, n,
-                                     self.dtype.type(dt), prm, self.obst, self.flags)
+        nbad = self.update(dt)
         t4 = clock()
         pt["grid"] += t1 - t0
         pt["density"] += t2 - t1
@@ -160,24 +201,27 @@ class Stepper:
         clock = time.perf_counter
         n, prm = self.n, self.prm
         t0 = clock()
-        self.build_grid()
+        build = self.stale
+        if build:
+            self.build_grid()
         t1 = clock()
-        self.density()
+        self.density(build)
         t2 = clock()
         self.passes["eos"](self.rho, n, prm, self.prs)
         t3 = clock()
-        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, n, self.nbr, self.nn,
-                                      prm, self.acc)
+        forces.pack_pass(self.pos, self.vel, self.prs, self.rinv, self.rho, n, self.pk)
+        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n,
+                                      self.nbr, self.nn, prm, self.acc)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, n, self.nbr, self.nn, prm, self.acc)
+            visc(self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n, self.nbr, self.nn,
+                 prm, self.acc)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))
         t6 = clock()
-        nbad = self.passes["update"](self.pos, self.vel, self.acc, self.rho, n,
-                                     self.dtype.type(dt), prm, self.obst, self.flags)
+        nbad = self.update(dt)
         t7 = clock()
         pt["grid"] += t1 - t0
         pt["density"] += t2 - t1
@@ -198,10 +242,12 @@ class Stepper:
         self.vel[:, s] = vel[:, :k]
         self.ids[s] = np.arange(first_id, first_id + k)
         self.n += k
+        if k:
+            self.stale = True
         return k
 
     def bytes_allocated(self) -> int:
         arrays = [self.pos, self.vel, self.pos_b, self.vel_b, self.ids, self.ids_b, self.acc,
-                  self.rho, self.prs, self.flags, self.cell, self.perm, self.nn, self.nbr,
-                  self.cstart]
+                  self.rho, self.rinv, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl,
+                  self.ref, self.nbr, self.cstart]
         return int(sum(a.nbytes for a in arrays))

@@ -61,17 +61,12 @@ def stepper_with(points, h, lo, hi, walls="reflect", periodic=None):
 
 
 def nearest_walls(x, h, lo, hi, periodic):
-    """Per axis: the wall a particle at x mirrors across (the density pass's rule), or None."""
+    """Per axis: the wall a particle at x mirrors across (the passes' rule: the nearer
+    wall), or None when that wall is h or more away."""
     walls = []
     for a in range(len(x)):
-        if periodic[a]:
-            walls.append(None)
-        elif x[a] - lo[a] < h:
-            walls.append(lo[a])
-        elif hi[a] - x[a] < h:
-            walls.append(hi[a])
-        else:
-            walls.append(None)
+        w = lo[a] if x[a] - lo[a] < hi[a] - x[a] else hi[a]
+        walls.append(None if periodic[a] or abs(x[a] - w) >= h else w)
     return walls
 
 

@@ -1,0 +1,117 @@
+"""The step's kept neighbour lists (Verlet skin, kernel.skin).
+
+Between builds the density pass sums over the kept list and reorders each row
+so that the entries now closer than h come first; the force pass reads only
+those. That is exact as long as no particle has moved half the skin since the
+build: these tests move particles by less than that (the lists must still
+equal brute force at the new positions), by more (the step must rebuild), and
+compare whole runs with and without a skin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import small_scene, toml_text
+from sphsim import layout as L
+from sphsim.scene import parse_scene
+from sphsim.simulation import Simulation
+from test_grid import brute_force, stepper_with
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def lists_equal_brute_force(sim, mirror):
+    s, sc = sim.stepper, sim.scene
+    n = s.n
+    pos = s.pos[:, :n].T.astype(float)
+    sure, maybe, wsum = brute_force(pos, sc["fluid.h"], sc["domain.lo"], sc["domain.hi"],
+                                    sc["domain.periodic"], mirror, sc["kernel.density"])
+    for i in range(n):
+        got = {(int(e & L.JMASK), int(e >> L.JBITS)) for e in s.nbr[i, : s.nn[i]]}
+        assert len(got) == s.nn[i], f"particle {i}: duplicate entries"
+        assert s.nn[i] <= s.nl[i]
+        found = got - {(i, 0)}
+        assert sure[i] - {(i, 0)} <= found <= maybe[i], (
+            f"particle {i}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
+            f"extra {sorted(found - maybe[i])}")
+        assert s.rho[i] == pytest.approx(sc["fluid.mass"] * wsum[i], rel=1e-12)
+
+
+@pytest.mark.parametrize("walls", ["reflect", "mirror"])
+@pytest.mark.parametrize("seed", range(4))
+def test_kept_lists_stay_exact_while_particles_move_less_than_half_the_skin(walls, seed):
+    rng = np.random.default_rng(seed)
+    h, skin = 0.1, 0.3
+    pts = rng.uniform(0.0, 1.0, (300, 3))
+    sim = stepper_with(pts, h, [0, 0, 0], [1, 1, 1], walls=walls)
+    s = sim.stepper
+    s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
+    s.cell_min = h * (1 + skin) / L.REACH
+    s.neighbour_pass()
+    assert s.nl[: s.n].sum() > s.nn[: s.n].sum()  # the skin shell holds entries
+    ref = s.pos[:, : s.n].copy()
+    for _ in range(3):  # random moves, each to within 0.49 skin h of the build
+        d = rng.normal(size=(3, s.n))
+        d *= rng.uniform(0, 0.49 * skin * h, s.n) / np.linalg.norm(d, axis=0)
+        s.pos[:, : s.n] = np.clip(ref + d, 1e-9, 1 - 1e-9)
+        s.density(build=False)  # the kept lists, reordered
+        lists_equal_brute_force(sim, mirror=walls == "mirror")
+
+
+def small_sim(skin, dim=2, **over):
+    t = small_scene(dim)
+    t["scene"]["precision"] = "float64"
+    t.setdefault("kernel", {})["skin"] = skin
+    for k, v in over.items():
+        table, key = k.split("__")
+        t.setdefault(table, {})[key] = v
+    return Simulation(parse_scene(toml_text(t), "skin.toml"))
+
+
+def test_the_step_rebuilds_exactly_when_a_particle_has_moved_half_the_skin():
+    sim = small_sim(0.2)
+    s = sim.stepper
+    s.neighbour_pass()
+    half = 0.5 * 0.2 * sim.h
+    s.acc[:, : s.n] = 0.0
+    s.vel[:, : s.n] = 0.0
+    s.vel[0, 7] = 0.9 * half / 1e-3  # moves 0.9 of half the skin in one step of 1 ms
+    s.update(1e-3)
+    assert not s.stale
+    s.vel[0, 7] = 0.2 * half / 1e-3  # now 1.1 x: the list must be rebuilt
+    s.update(1e-3)
+    assert s.stale
+    builds = s.builds
+    sim.advance()
+    assert s.builds == builds + 1 and not s.stale
+
+
+def test_writing_a_frame_or_setting_the_state_forces_a_rebuild():
+    sim = small_sim(0.15)
+    sim.run(max_steps=1)
+    s = sim.stepper
+    s.stale = False
+    sim._frame(None)
+    assert s.stale  # the next step rebuilds, as a --resume from this frame will
+    s.stale = False
+    sim.set_state(sim.get_state())
+    assert s.stale
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_run_with_a_skin_equals_the_run_without_to_round_off(dim):
+    # the kept lists hold exactly the pairs a fresh search finds; only the order of the
+    # sums differs (float64 round-off, amplified by a few hundred steps of a splash)
+    runs = {}
+    for skin in (0.0, 0.3):
+        sim = small_sim(skin, dim, time__duration=0.05 if dim == 2 else 0.02)
+        sim.run()
+        order = np.argsort(sim.field("id"))
+        runs[skin] = (sim.field("position")[order], sim.steps, sim.stepper.builds)
+    (p0, n0, b0), (p1, n1, b1) = runs[0.0], runs[0.3]
+    assert n0 == n1 and n0 > 20
+    assert b1 < 0.6 * b0  # the skin saved builds (skin 0 rebuilds on every step that moved)
+    scale = small_scene(dim)["fluid"]["spacing"]
+    assert np.abs(p1 - p0).max() < 1e-8 * scale
