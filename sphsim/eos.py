@@ -18,11 +18,11 @@ from .jit import jit, pjit
 def pressure(rho, prm, tait, clamp):
     """p(rho); tait and clamp are the scene's choices (constants where called)."""
     if tait:
-        p = prm[L.B] * ((rho / prm[L.RHO0]) ** prm[L.GAMMA] - 1)
+        p = prm[L.B] * ((rho / prm[L.RHO0]) ** prm[L.GAMMA] - prm[L.ONE])
     else:
         p = prm[L.K] * (rho - prm[L.RHO0])
     if clamp:
-        p = max(p, p * 0)
+        p = max(p, prm[L.ZERO])
     return p
 
 

@@ -30,37 +30,32 @@ from numba import prange
 from . import layout as L
 from .grid import min_image, walls_of
 from .jit import jit, pjit
-from .kernels import g_paper16, g_poly6, g_spiky, g_spiky_paper, g_wendland, lap_visc
-
-
-@jit
-def grad(r, prm, kind):
-    """|grad W| of the pressure-gradient kernel: kind 0 spiky, 1 the paper's eq. 15,
-    2 the gradient of poly6, 3 of paper16, 4 of Wendland C2 (kernel.gradient = "density")."""
-    if kind == 1:
-        return g_spiky_paper(r, prm[L.H], prm[L.CG])
-    if kind == 2:
-        return g_poly6(r, prm[L.H2], prm[L.CW])
-    if kind == 3:
-        return g_paper16(r, prm[L.H16], prm[L.CW])
-    if kind == 4:
-        return g_wendland(r, prm[L.H], prm[L.CW])
-    return g_spiky(r, prm[L.H], prm[L.CG])
+from .kernels import lap_visc
 
 
 @jit
 def grad_over_r(r, prm, kind):
-    """|grad W| / r of the pressure-gradient kernel (kinds as `grad`), without a
-    division where the kernel allows: Wendland C2 20 C (1 - q)^3 / h^2, poly6
-    6 C (h^2 - r^2)^2."""
+    """|grad W| / r of the pressure-gradient kernel (the formulas of kernels.g_*):
+    kind 0 spiky, 1 the paper's eq. 15, 2 the gradient of poly6, 3 of paper16, 4 of
+    Wendland C2 (kernel.gradient = "density"); without a division where the kernel
+    allows (Wendland C2 20 C (1 - q)^3 / h^2, poly6 6 C (h^2 - r^2)^2). Every
+    number comes from prm, in the solver's precision (a Python literal would make
+    a float32 pass compute in float64)."""
     if kind == 4:
-        q = min(r * prm[L.IH], r * 0 + 1)
-        d = 1 - q
-        return 20 * prm[L.CW] * prm[L.IH2] * d * d * d
+        q = min(r * prm[L.IH], prm[L.ONE])
+        d = prm[L.ONE] - q
+        return prm[L.GW4] * d * d * d
     if kind == 2:
-        d = max(prm[L.H2] - r * r, r * 0)
-        return 6 * prm[L.CW] * d * d
-    return grad(r, prm, kind) / r
+        d = max(prm[L.H2] - r * r, prm[L.ZERO])
+        return prm[L.GP6] * d * d
+    if kind == 3:
+        r2 = r * r
+        d = prm[L.H16] - r2 ** prm[L.P08]
+        return prm[L.G64] * r2 ** prm[L.P03] * d * d * d / r
+    d = prm[L.H] - r
+    if kind == 1:
+        return prm[L.CG] * d * d * d / r
+    return prm[L.CG] * d * d / r
 
 
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
@@ -87,51 +82,53 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     @pjit
     def force_pass(pos, vel, rho, rinv, prs, pk, n, nbr, nn, prm, acc):
         """pk: the packed particle rows (pack_pass), one cache line per neighbour."""
-        amax = prm[0] * 0
-        vmax = prm[0] * 0
+        z = prm[L.ZERO]
+        amax = z
+        vmax = z
         h = prm[L.H]
         m = prm[L.MASS]
         eps = prm[L.EPS]
         nu = prm[L.NU]
         eta2 = prm[L.ETA2]
-        tiny2 = (h * 1e-6) ** 2
+        tiny = prm[L.TINY]
+        tiny2 = prm[L.TINY2]
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
         for i in prange(n):
             xi = pos[0, i]
             yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else xi * 0
+            zi = pos[2, i] if DIM == 3 else z
             vxi = vel[0, i]
             vyi = vel[1, i]
-            vzi = vel[2, i] if DIM == 3 else xi * 0
+            vzi = vel[2, i] if DIM == 3 else z
             rhoi = rho[i]
             rinvi = rinv[i]
             pi = prs[i]
             wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)  # as the density passes
-            ax = xi * 0
-            ay = xi * 0
-            az = xi * 0
+            ax = z
+            ay = z
+            az = z
             for k in range(nn[i]):
                 e = nbr[i, k]
                 j = np.uint32(e & JMASK)  # unsigned: no negative-index wraparound per load
                 xj = pk[j, 0]
                 yj = pk[j, 1]
-                zj = pk[j, 2] if DIM == 3 else xi * 0
+                zj = pk[j, 2] if DIM == 3 else z
                 vxj = pk[j, DIM]
                 vyj = pk[j, DIM + 1]
-                vzj = pk[j, DIM + 2] if DIM == 3 else xi * 0
+                vzj = pk[j, DIM + 2] if DIM == 3 else z
                 if MIRROR:
                     S = e >> JBITS
                     if S != 0:
                         if S & 1:
-                            xj = 2 * wx - xj
+                            xj = wx + wx - xj
                             vxj = -vxj
                         if S & 2:
-                            yj = 2 * wy - yj
+                            yj = wy + wy - yj
                             vyj = -vyj
                         if DIM == 3 and S & 4:
-                            zj = 2 * wz - zj
+                            zj = wz + wz - zj
                             vzj = -vzj
                         if NOSLIP:
                             vxj = -pk[j, DIM]
@@ -148,9 +145,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 elif j == i and e == j:  # i itself (it is in its own list)
                     continue
                 else:  # coincident: a tiny separation along x, sign by index
-                    dx = h * 1e-6 if i > j else -h * 1e-6
-                    dy = dx * 0
-                    dz = dx * 0
+                    dx = tiny if i > j else -tiny
+                    dy = z
+                    dz = z
                     r = abs(dx)
                 if PRESSURE:
                     f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, prm, GRADK)
@@ -163,8 +160,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     ay += f * (vyj - vyi)
                     az += f * (vzj - vzi)
                 if MORRIS:
-                    rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (1 / rinvi + 1 / pk[j, SRINV])
-                    f = m * nu * rsum * inv * grad(r, prm, MORRISK) * r / (r2 + eta2)
+                    one = prm[L.ONE]
+                    rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (one / rinvi + one / pk[j, SRINV])
+                    f = m * nu * rsum * inv * grad_over_r(r, prm, MORRISK) * (r * r) / (r * r + eta2)
                     ax -= f * (vxi - vxj)
                     ay -= f * (vyi - vyj)
                     az -= f * (vzi - vzj)
@@ -213,11 +211,11 @@ def pack_pass(pos, vel, prs, rinv, rho, n, pk):
 def external_pass(acc, vel, n, prm):
     """Add gravity; return (max |a|^2, max |v|^2) for the time-step limits."""
     dim = acc.shape[0]
-    amax = acc[0, 0] * 0
-    vmax = acc[0, 0] * 0
+    amax = prm[L.ZERO]
+    vmax = prm[L.ZERO]
     for i in prange(n):
-        a2 = acc[0, 0] * 0
-        v2 = acc[0, 0] * 0
+        a2 = prm[L.ZERO]
+        v2 = prm[L.ZERO]
         for a in range(dim):
             ai = acc[a, i] + prm[L.G + a]
             acc[a, i] = ai

@@ -128,17 +128,16 @@ def kern(r2, prm, paper16):
     numba's disk cache.)"""
     if paper16 == 2:  # Wendland C2 (density_kernel index 2), branch-free: q = 1 beyond h
         q = np.sqrt(min(r2, prm[L.H2]) * prm[L.IH2])
-        one = q * 0 + 1
-        d = one - q
+        d = prm[L.ONE] - q
         d2 = d * d
-        return d2 * d2 * (one + 4 * q)
+        return d2 * d2 * (prm[L.ONE] + prm[L.FOUR] * q)
     if paper16 == 1:
         if r2 < prm[L.H2]:
-            d = prm[L.H16] - r2 ** 0.8
+            d = prm[L.H16] - r2 ** prm[L.P08]
             d2 = d * d
             return d2 * d2
-        return r2 * 0
-    d = max(prm[L.H2] - r2, r2 * 0)  # branch-free: most candidates fall outside h
+        return prm[L.ZERO]
+    d = max(prm[L.H2] - r2, prm[L.ZERO])  # branch-free: most candidates fall outside h
     return d * d * d
 
 
@@ -200,9 +199,9 @@ def nearer_wall(x, lo, hi):
 def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
     """The nearer wall on each non-periodic axis (0 on periodic ones): the
     positions a particle's ghost entries are mirrored across."""
-    wx = xi * 0
-    wy = xi * 0
-    wz = xi * 0
+    wx = prm[L.ZERO]
+    wy = prm[L.ZERO]
+    wz = prm[L.ZERO]
     if not P0:
         wx = nearer_wall(xi, prm[L.DLO], prm[L.DHI])
     if not P1:
@@ -214,18 +213,19 @@ def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
 
 @jit
 def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
-    """The separation wrapped to the nearest image on periodic axes, and its square."""
+    """The separation wrapped to the nearest image on periodic axes, and its square.
+    (np.rint, not np.round: numba's np.round of a float32 is a float64.)"""
     if P0:
-        dx -= lx * np.round(dx / lx)
+        dx -= lx * np.rint(dx / lx)
     if P1:
-        dy -= ly * np.round(dy / ly)
+        dy -= ly * np.rint(dy / ly)
     if DIM == 3 and P2:
-        dz -= lz * np.round(dz / lz)
+        dz -= lz * np.rint(dz / lz)
     return dx, dy, dz, dx * dx + dy * dy + dz * dz
 
 
 @jit
-def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, hc2, DIM, P0, P1, P2):
+def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2):
     """Append to row i of nbr every particle j closer than sqrt(hc2) to the point
     (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
     returns the new count (which may pass the row's end: then kl, the last slot,
@@ -235,7 +235,10 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, hc2, DIM, P0
     range of the sorted order. The point may lie outside the grid (a particle's
     mirror image across a wall): cells are clipped to the grid."""
     nx, ny, nz = gi[0], gi[1], gi[2]
-    lx, ly, lz = gf[6], gf[7], gf[8]
+    hc2 = prm[L.HC2]
+    lx = prm[L.DHI] - prm[L.DLO]  # periodic lengths in the solver's precision
+    ly = prm[L.DHI + 1] - prm[L.DLO + 1]
+    lz = prm[L.DHI + 2] - prm[L.DLO + 2]
     tx = (px - gf[0]) * gf[3]
     ty = (py - gf[1]) * gf[4]
     tz = (pz - gf[2]) * gf[5] if DIM == 3 else ty * 0
@@ -300,7 +303,7 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, hc2, DIM, P0
                 for j in range(s, e):
                     dx = px - pos[0, j]
                     dy = py - pos[1, j]
-                    dz = pz - pos[2, j] if DIM == 3 else dx * 0
+                    dz = pz - pos[2, j] if DIM == 3 else dx - dx
                     dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
                     # branch-free compaction: write always, advance if inside
                     nbr[i, min(k, kl)] = j | tag
@@ -338,12 +341,12 @@ def build_search_pass(ch: L.Choices):
         for i in prange(n):
             xi = pos[0, i]
             yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else xi * 0
+            zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
             ref[0, i] = xi
             ref[1, i] = yi
             if DIM == 3:
                 ref[2, i] = zi
-            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, hc2, DIM, P0, P1, P2)
+            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2)
             if MIRROR:
                 # the nearer wall on each non-periodic axis, mirrored across if within the cutoff
                 mask = 0
@@ -352,22 +355,22 @@ def build_search_pass(ch: L.Choices):
                     w = nearer_wall(xi, prm[L.DLO], prm[L.DHI])
                     if abs(xi - w) < hc:
                         mask |= 1
-                        mx = 2 * w - xi
+                        mx = w + w - xi
                 if not P1:
                     w = nearer_wall(yi, prm[L.DLO + 1], prm[L.DHI + 1])
                     if abs(yi - w) < hc:
                         mask |= 2
-                        my = 2 * w - yi
+                        my = w + w - yi
                 if DIM == 3 and not P2:
                     w = nearer_wall(zi, prm[L.DLO + 2], prm[L.DHI + 2])
                     if abs(zi - w) < hc:
                         mask |= 4
-                        mz = 2 * w - zi
+                        mz = w + w - zi
                 S = mask
                 while S != 0:  # the nonempty subsets of mask
                     k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
                                    mz if S & 4 else zi, S << JBITS, i, k, kl, nbr, cstart, gi, gf,
-                                   hc2, DIM, P0, P1, P2)
+                                   prm, DIM, P0, P1, P2)
                     S = (S - 1) & mask
             nl[i] = min(k, kcap)
             kmax = max(kmax, k)
@@ -401,25 +404,25 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
         for i in prange(n):
             xi = pos[0, i]
             yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else xi * 0
+            zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
             wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
-            acc = xi * 0
+            acc = prm[L.ZERO]
             c = 0
             for k in range(nl[i]):
                 e = nbr[i, k]
                 j = e & JMASK
                 xj = pos[0, j]
                 yj = pos[1, j]
-                zj = pos[2, j] if DIM == 3 else xi * 0
+                zj = pos[2, j] if DIM == 3 else prm[L.ZERO]
                 if MIRROR:
                     S = e >> JBITS
                     if S != 0:
                         if S & 1:
-                            xj = 2 * wx - xj
+                            xj = wx + wx - xj
                         if S & 2:
-                            yj = 2 * wy - yj
+                            yj = wy + wy - yj
                         if DIM == 3 and S & 4:
-                            zj = 2 * wz - zj
+                            zj = wz + wz - zj
                 dx = xi - xj
                 dy = yi - yj
                 dz = zi - zj
@@ -432,7 +435,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 c += r2 < h2
             r = mc * acc
             rho[i] = r
-            rinv[i] = 1 / r
+            rinv[i] = prm[L.ONE] / r
             if EOS:
                 prs[i] = pressure(r, prm, TAIT, CLAMP)
             nn[i] = c

@@ -34,13 +34,13 @@ def build_update_pass(ch: L.Choices):
         the largest squared distance a particle now lies from its place at the last
         neighbour-list build (ref; the minimum image on periodic axes)."""
         rest = prm[L.REST]
-        dmax = prm[0] * 0
+        dmax = prm[L.ZERO]
         delta = prm[L.DELTA]
         vmax2 = prm[L.VMAX2]
         rhomax = prm[L.RHOMAX]
         nbad = 0
         for i in prange(n):
-            v2 = pos[0, i] * 0
+            v2 = prm[L.ZERO]
             ok = True
             for a in range(DIM):
                 v = vel[a, i] + acc[a, i] * dt
@@ -93,15 +93,15 @@ def build_update_pass(ch: L.Choices):
                             pos[ba, i] = obst[b, 1, ba] + delta
                             if vel[ba, i] < 0:
                                 vel[ba, i] = -rest * vel[ba, i]
-            d2 = pos[0, i] * 0
+            d2 = prm[L.ZERO]
             for a in range(DIM):
                 d = pos[a, i] - ref[a, i]
                 if PER[a]:
                     span = prm[L.DHI + a] - prm[L.DLO + a]
-                    d -= span * np.round(d / span)
+                    d -= span * np.rint(d / span)
                 d2 += d * d
             if not (d2 == d2):  # a NaN position counts as moved (the watch stops the run)
-                d2 = np.inf
+                d2 = prm[L.INF]
             dmax = max(dmax, d2)
             code = 0
             if not ok:

@@ -33,7 +33,10 @@ G = 20  # 20, 21, 22: gravity
 REST, DELTA, VMAX2, RHOMAX, IH2 = 23, 24, 25, 26, 27
 HC, HC2, SKIN2 = 28, 29, 30  # list cutoff (1 + skin) h, its square, (skin h / 2)^2
 IH = 31  # 1 / h
-NPRM = 32
+# constants in the solver's precision: in numba a float32 times a Python number
+# (2 * x, x * 0) is a float64, which made float32 scenes compute in float64
+ZERO, ONE, FOUR, TINY, TINY2, GW4, GP6, P08, INF, G64, P03 = range(32, 43)
+NPRM = 43
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -79,6 +82,9 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     c = kernels.constants(dim, h)
     prm = np.zeros(NPRM, dtype=np.float64)
     prm[H], prm[H2], prm[H16], prm[IH2], prm[IH] = h, h * h, h**1.6, 1 / (h * h), 1 / h
+    prm[ZERO], prm[ONE], prm[FOUR], prm[P08], prm[INF] = 0.0, 1.0, 4.0, 0.8, np.inf
+    prm[TINY] = 1e-6 * h  # the separation given to coincident particles
+    prm[TINY2] = prm[TINY] ** 2
     skin = sc["kernel.skin"] * h
     prm[HC], prm[HC2], prm[SKIN2] = h + skin, (h + skin) ** 2, (skin / 2) ** 2
     prm[MASS] = sc["fluid.mass"]
@@ -105,4 +111,7 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[RHOMAX] = sc["watch.max_density_ratio"] * prm[RHO0]
     if sc["kernel.density"] == "wendland":
         prm[CW] = c["wendland"]
+    prm[GW4] = 20 * prm[CW] / (h * h)  # Wendland C2: |grad W| / r = GW4 (1 - q)^3
+    prm[GP6] = 6 * prm[CW]  # poly6: |grad W| / r = GP6 (h^2 - r^2)^2
+    prm[G64], prm[P03] = 6.4 * prm[CW], 0.3  # paper16: |grad W| = G64 (r^2)^0.3 (h^1.6 - r^1.6)^3
     return prm.astype(dtype)
