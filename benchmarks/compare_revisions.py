@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 WORKLOAD = r"""
-import json, sys, time
+import json, os, sys, time
 import numba
 from sphsim.scene import load_scene
 from sphsim.simulation import Simulation
@@ -39,6 +39,8 @@ sim = Simulation(load_scene(None, ov))
 sim.run(max_steps=warmup)
 t0 = time.perf_counter()
 sim.run(max_steps=steps)
+import sphsim
+assert os.path.realpath(sphsim.__file__).startswith(os.path.realpath(os.getcwd())), sphsim.__file__
 print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
 """
 
@@ -66,7 +68,8 @@ def main() -> int:
             for rev, wt in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(tmp / "cache"))
                 out = subprocess.run([sys.executable, "-c", WORKLOAD, str(a.particles), str(a.steps),
-                                      str(a.threads), str(a.warmup)], env=env, capture_output=True, text=True)
+                                      str(a.threads), str(a.warmup)], env=env, capture_output=True, text=True,
+                                     cwd=str(wt))  # not the checkout: '' on sys.path would win
                 if out.returncode:
                     print(f"{rev}: failed\n{out.stderr[-2000:]}")
                     return 1

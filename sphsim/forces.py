@@ -28,7 +28,7 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
-from .grid import min_image, walls_of
+from .grid import min_image, pack_row, walls_of
 from .jit import jit, pjit
 from .kernels import lap_visc
 
@@ -109,7 +109,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
             ax = z
             ay = z
             az = z
-            for k in range(nn[i]):
+            for k in range(1, nn[i]):  # entry 0 is i itself
                 e = nbr[i, k]
                 j = np.uint32(e & JMASK)  # unsigned: no negative-index wraparound per load
                 xj = pk[j, 0]
@@ -142,8 +142,6 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 inv = rinvi * pk[j, SRINV]
                 if r2 > tiny2:
                     r = np.sqrt(r2)
-                elif j == i and e == j:  # i itself (it is in its own list)
-                    continue
                 else:  # coincident: a tiny separation along x, sign by index
                     dx = tiny if i > j else -tiny
                     dy = z
@@ -193,18 +191,12 @@ PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte r
 
 @pjit
 def pack_pass(pos, vel, prs, rinv, rho, n, pk):
-    """pk[i] = (position, velocity, pressure, 1/rho, rho) of particle i: what the
-    force pass reads of a neighbour, in one row (one cache line in float32, where
-    separate arrays cost eight). 3D holds no rho: 1/rho serves (Morris: rho = 1/(1/rho))."""
+    """pk[i] = grid.pack_row for every particle (the phased step, whose density pass
+    has no pressure yet; the production density pass packs as it goes). 3D holds no
+    rho: 1/rho serves (Morris: rho = 1/(1/rho))."""
     dim = pos.shape[0]
     for i in prange(n):
-        for a in range(dim):
-            pk[i, a] = pos[a, i]
-            pk[i, dim + a] = vel[a, i]
-        pk[i, 2 * dim] = prs[i]
-        pk[i, 2 * dim + 1] = rinv[i]
-        if dim == 2:
-            pk[i, 2 * dim + 2] = rho[i]
+        pack_row(pk, i, pos[0, i], pos[1, i], pos[dim - 1, i], vel, prs[i], rinv[i], rho[i], dim)
 
 
 @pjit

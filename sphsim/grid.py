@@ -141,6 +141,23 @@ def kern(r2, prm, paper16):
     return d * d * d
 
 
+@jit
+def pack_row(pk, i, x, y, z, vel, p, ri, r, DIM):
+    """pk[i] = (position, velocity, pressure, 1/rho[, rho in 2D]): what the force pass
+    reads of a neighbour, in one row (one cache line in float32 3D; separate arrays cost
+    eight lines). forces.PACK_WIDTH slots."""
+    pk[i, 0] = x
+    pk[i, 1] = y
+    if DIM == 3:
+        pk[i, 2] = z
+    for a in range(DIM):
+        pk[i, DIM + a] = vel[a, i]
+    pk[i, 2 * DIM] = p
+    pk[i, 2 * DIM + 1] = ri
+    if DIM == 2:
+        pk[i, 2 * DIM + 2] = r
+
+
 @pjit
 def assign_cells(pos, n, gi, gf, cell):
     dim = pos.shape[0]
@@ -226,8 +243,8 @@ def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
 
 @jit
 def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2):
-    """Append to row i of nbr every particle j closer than sqrt(hc2) to the point
-    (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
+    """Append to row i of nbr every particle j closer than the list cutoff to the
+    point (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
     returns the new count (which may pass the row's end: then kl, the last slot,
     is overwritten and the caller grows the list). Only the cells within the
     cutoff are visited: whole layers and rows are culled by their distance, and
@@ -347,6 +364,12 @@ def build_search_pass(ch: L.Choices):
             if DIM == 3:
                 ref[2, i] = zi
             k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2)
+            # i itself to slot 0 (the density includes it; the force pass starts after it)
+            for t in range(min(k, kcap)):
+                if nbr[i, t] == i:
+                    nbr[i, t] = nbr[i, 0]
+                    nbr[i, 0] = i
+                    break
             if MIRROR:
                 # the nearer wall on each non-periodic axis, mirrored across if within the cutoff
                 mask = 0
@@ -395,7 +418,9 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     JBITS = L.JBITS
 
     @pjit
-    def list_density_pass(pos, n, prm, nbr, nn, nl, rho, rinv, prs):
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, rinv, prs, pk):
+        """With the pressure (`with_eos`) it also fills pk, the force pass's packed rows
+        (forces.pack_pass; without, the step packs after the equation of state)."""
         h2 = prm[L.H2]
         mc = prm[L.MASS] * prm[L.CW]
         lx = prm[L.DHI] - prm[L.DLO]
@@ -435,9 +460,12 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 c += r2 < h2
             r = mc * acc
             rho[i] = r
-            rinv[i] = prm[L.ONE] / r
+            ri = prm[L.ONE] / r
+            rinv[i] = ri
             if EOS:
-                prs[i] = pressure(r, prm, TAIT, CLAMP)
+                p = pressure(r, prm, TAIT, CLAMP)
+                prs[i] = p
+                pack_row(pk, i, xi, yi, zi, vel, p, ri, r, DIM)
             nn[i] = c
 
     return list_density_pass

@@ -12,7 +12,8 @@ Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
 Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
 (1 + kernel.skin) h at the last build, those closer than h first (nbr[i, :nn[i]]),
-so the force pass reads only those. The nearest wall on an axis is the nearer
+so the force pass reads only those; entry 0 is i itself (it counts in the density,
+the force pass starts after it). The nearest wall on an axis is the nearer
 of the two (the same rule in every pass), mirrored across when within the cutoff.
 """
 

@@ -142,14 +142,13 @@ class Stepper:
                 # more entries than the list holds (a compressed state): grow and redo
                 self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)
                 self.grows += 1
-        self.passes["density"](self.pos, self.n, self.prm, self.nbr, self.nn, self.nl, self.rho,
-                               self.rinv, self.prs)
+        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
+                               self.rho, self.rinv, self.prs, self.pk)
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
-        n = self.n
-        forces.pack_pass(self.pos, self.vel, self.prs, self.rinv, self.rho, n, self.pk)
+        n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n,
                                      self.nbr, self.nn, self.prm, self.acc)
 
