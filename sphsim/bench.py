@@ -284,6 +284,12 @@ def _peak_rss() -> int:
         return _rss()
 
 
+# Each timed block starts from the same saved state, so with a neighbour-list build
+# (step.py); at least this many steps amortise it (a 1M-particle block of 3 steps
+# spent a third of its steps building)
+MIN_BLOCK = 10
+
+
 # ---------------------------------------------------------------------------
 # the untimed step (for the cost of the phase clocks)
 
@@ -487,7 +493,7 @@ def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time:
         rss1 = _rss()
         row["rss_growth_bytes_per_particle"] = (rss1 - rss0) / n
         if steps is None:
-            steps = int(min(max(math.ceil(min_time / max(one, 1e-6)), 3), 2000))
+            steps = int(min(max(math.ceil(min_time / max(one, 1e-6)), MIN_BLOCK), 2000))
         check = overhead and untimed_matches(sim)
         state = sim.get_state()
         if phased:
@@ -1140,7 +1146,7 @@ def _check_out(path: str | None, what: str) -> None:
 @click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
               help="Override a scene parameter before resizing (repeatable).")
 @click.option("--steps", type=click.IntRange(1, None),
-              help="Steps per timed block (default: enough for --min-time, 3..2000).")
+              help=f"Steps per timed block (default: enough for --min-time, {MIN_BLOCK}..2000).")
 @click.option("--min-time", type=click.FloatRange(0, None, min_open=True), default=0.3,
               show_default=True, help="Seconds per timed block when --steps is not given.")
 @click.option("--repeat", type=click.IntRange(1, None), default=5, show_default=True,

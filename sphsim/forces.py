@@ -28,7 +28,7 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
-from .grid import min_image, pack_row, walls_of
+from .grid import min_image, walls_of
 from .jit import jit, pjit
 from .kernels import lap_visc
 
@@ -80,7 +80,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (pack_pass)
 
     @pjit
-    def force_pass(pos, vel, rho, rinv, prs, pk, n, nbr, nn, prm, acc):
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, prm, acc):
         """pk: the packed particle rows (pack_pass), one cache line per neighbour."""
         z = prm[L.ZERO]
         amax = z
@@ -103,7 +103,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
             vyi = vel[1, i]
             vzi = vel[2, i] if DIM == 3 else z
             rhoi = rho[i]
-            rinvi = rinv[i]
+            rinvi = pk[i, SRINV]
             pi = prs[i]
             wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)  # as the density passes
             ax = z
@@ -190,13 +190,11 @@ PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte r
 
 
 @pjit
-def pack_pass(pos, vel, prs, rinv, rho, n, pk):
-    """pk[i] = grid.pack_row for every particle (the phased step, whose density pass
-    has no pressure yet; the production density pass packs as it goes). 3D holds no
-    rho: 1/rho serves (Morris: rho = 1/(1/rho))."""
-    dim = pos.shape[0]
+def pack_pressure(prs, n, pk, dim):
+    """The pressure slot of the packed rows (grid.pack_row), for the phased step, whose
+    density pass runs before the equation of state."""
     for i in prange(n):
-        pack_row(pk, i, pos[0, i], pos[1, i], pos[dim - 1, i], vel, prs[i], rinv[i], rho[i], dim)
+        pk[i, 2 * dim] = prs[i]
 
 
 @pjit

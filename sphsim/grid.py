@@ -418,9 +418,9 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     JBITS = L.JBITS
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, rinv, prs, pk):
-        """With the pressure (`with_eos`) it also fills pk, the force pass's packed rows
-        (forces.pack_pass; without, the step packs after the equation of state)."""
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, prs, pk):
+        """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
+        the pressure slot is left for forces.pack_pressure)."""
         h2 = prm[L.H2]
         mc = prm[L.MASS] * prm[L.CW]
         lx = prm[L.DHI] - prm[L.DLO]
@@ -460,12 +460,11 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 c += r2 < h2
             r = mc * acc
             rho[i] = r
-            ri = prm[L.ONE] / r
-            rinv[i] = ri
+            p = prm[L.ZERO]
             if EOS:
                 p = pressure(r, prm, TAIT, CLAMP)
                 prs[i] = p
-                pack_row(pk, i, xi, yi, zi, vel, p, ri, r, DIM)
+            pack_row(pk, i, xi, yi, zi, vel, p, prm[L.ONE] / r, r, DIM)
             nn[i] = c
 
     return list_density_pass

@@ -90,7 +90,7 @@ class Simulation:
         self.lattice_neighbours = lat
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
         self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
-                               int(1.2 * lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
+                               int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
                                phased=phased)
         self.next_id = pos.shape[1]
         self.time = 0.0

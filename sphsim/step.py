@@ -74,15 +74,13 @@ class Stepper:
         self.n = n
         self.pos = np.zeros((dim, cap), dt)
         self.vel = np.zeros((dim, cap), dt)
-        self.pos_b = np.zeros((dim, cap), dt)
-        self.vel_b = np.zeros((dim, cap), dt)
         self.ids = np.zeros(cap, np.int64)
-        self.ids_b = np.zeros(cap, np.int64)
         self.pos[:, :n], self.vel[:, :n], self.ids[:n] = pos, vel, ids
         self.acc = np.zeros((dim, cap), dt)
         self.rho = np.zeros(cap, dt)
-        self.rinv = np.zeros(cap, dt)  # 1 / rho (the force pass multiplies)
-        self.pk = np.zeros((cap, forces.PACK_WIDTH), dt)  # packed rows for the force pass
+        # packed rows for the force pass (position, velocity, pressure, 1 / rho[, rho]);
+        # also the scratch of the reorder at a list build
+        self.pk = np.zeros((cap, forces.PACK_WIDTH), dt)
         self.prs = np.zeros(cap, dt)
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
@@ -119,12 +117,18 @@ class Stepper:
                        self.dlo, self.dhi, L.REACH, self.gi, self.gf)
         grid.assign_cells(self.pos, n, self.gi, self.gf, self.cell)
         grid.counting_sort(self.cell, n, self.gi[3], self.cstart, self.perm)
-        grid.gather_vec(self.pos, self.perm, n, self.pos_b)
-        grid.gather_vec(self.vel, self.perm, n, self.vel_b)
-        grid.gather_int(self.ids, self.perm, n, self.ids_b)
-        self.pos, self.pos_b = self.pos_b, self.pos
-        self.vel, self.vel_b = self.vel_b, self.vel
-        self.ids, self.ids_b = self.ids_b, self.ids
+        # reorder through scratch space the build overwrites anyway: pk (repacked by
+        # the density pass) and the neighbour list (rebuilt next), not extra buffers
+        dim = self.ch.dim
+        for arr in (self.pos, self.vel):
+            scratch = self.pk[:, :dim].T
+            grid.gather_vec(arr, self.perm, n, scratch)
+            arr[:, :n] = scratch[:, :n]
+        if self.nbr.size < 2 * n:  # a list narrower than 2 (tests): room for the ids
+            self.nbr = np.zeros((self.capacity, 2), np.int32)
+        iscratch = self.nbr.reshape(-1)[: 2 * n].view(np.int64)
+        grid.gather_int(self.ids, self.perm, n, iscratch)
+        self.ids[:n] = iscratch
 
     def density(self, build: bool = True):
         """The density (and, in the production step, the pressure) over the neighbour
@@ -140,16 +144,17 @@ class Stepper:
                 if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
                     break
                 # more entries than the list holds (a compressed state): grow and redo
-                self.nbr = np.zeros((self.capacity, int(math.ceil(kmax * 1.25))), np.int32)
+                self.nbr = np.zeros((self.capacity, max(int(math.ceil(kmax * 1.1)), kmax + 8)),
+                                    np.int32)
                 self.grows += 1
         self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
-                               self.rho, self.rinv, self.prs, self.pk)
+                               self.rho, self.prs, self.pk)
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
-        return self.passes["forces"](self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n,
+        return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
                                      self.nbr, self.nn, self.prm, self.acc)
 
     def update(self, dt) -> int:
@@ -208,13 +213,13 @@ class Stepper:
         t2 = clock()
         self.passes["eos"](self.rho, n, prm, self.prs)
         t3 = clock()
-        forces.pack_pass(self.pos, self.vel, self.prs, self.rinv, self.rho, n, self.pk)
-        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n,
+        forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
+        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
                                       self.nbr, self.nn, prm, self.acc)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.rinv, self.prs, self.pk, n, self.nbr, self.nn,
+            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn,
                  prm, self.acc)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
@@ -246,7 +251,6 @@ class Stepper:
         return k
 
     def bytes_allocated(self) -> int:
-        arrays = [self.pos, self.vel, self.pos_b, self.vel_b, self.ids, self.ids_b, self.acc,
-                  self.rho, self.rinv, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl,
+        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl,
                   self.ref, self.nbr, self.cstart]
         return int(sum(a.nbytes for a in arrays))
