@@ -841,7 +841,7 @@ def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
 # One knob at a time away from each reference scene's defaults. Values are either
 # absolute ("=") or factors of the scene's own value ("x").
 ACCURACY_KNOBS = [
-    ("time.cfl", "=", [0.1, 0.4, 0.6]),
+    ("time.cfl", "=", [0.1, 0.25, 0.4, 0.6]),
     ("time.dt", "xdt", [0.5, 1.5]),  # a fixed dt of that many times the default's first CFL step
     ("fluid.spacing", "x", [2.0, 4 / 3, 2 / 3]),
     ("fluid.h_ratio", "=", [1.5, 2.0, 2.5, 3.0]),

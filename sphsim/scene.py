@@ -301,8 +301,8 @@ def _resolve(sc: Scene) -> None:
     h = v["fluid.h"]
     if h < s:
         raise fail("[fluid] h", f"the smoothing radius h = {h:g} m is below the spacing {s:g} m: "
-                   "particles would have no neighbours. Use h >= spacing (typically 2 x spacing "
-                   "in 3D, 2.5-3 x in 2D).")
+                   "particles would have no neighbours. Use h >= spacing (typically 2 to 2.5 x "
+                   "the spacing: the shipped scenes use 2, the 2D Martin & Moyce column 2.5).")
     v["fluid.h_ratio"] = h / s
     lattice = lattice_sum(dim, s, h, v["kernel.density"])
     if v["fluid.rest_density"] is None:

@@ -208,3 +208,19 @@ def test_accuracy_quick(in_tmp, cli):
     assert doc["kind"] == "accuracy" and len(doc["rows"]) == len(rows)
     png = in_tmp / "acc.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_the_accuracy_sweep_moves_every_kernel_choice_away_from_the_defaults():
+    # the sweep must cover each density kernel and each gradient the parameter table
+    # offers, leaving out (as a point) only the value a scene already uses
+    from sphsim.params import PARAMS
+
+    points = bench.accuracy_points(["tank2d"], bench.ACCURACY_KNOBS)
+    labels = {p["label"] for p in points}
+    choices = {p.name: p for p in PARAMS}
+    for key in ("kernel.density", "kernel.gradient"):
+        default = choices[key].default
+        for c in choices[key].choices:
+            assert (f"{key}={c}" in labels) == (c != default), (key, c)
+    cfl = choices["time.cfl"].default
+    assert f"time.cfl={cfl}" not in labels and "time.cfl=0.1" in labels
