@@ -465,7 +465,7 @@ class _Timing:
 
 def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time: float,
                 output_frames: int = 3, overhead: bool = True, phased: bool = True,
-                log=None) -> dict:
+                start_time: float = 0.0, log=None) -> dict:
     """Time one scene (already resized). Returns one row (see docs/benchmarks.md).
 
     The production step (four fused phases) gives the speed. The same steps from
@@ -487,6 +487,9 @@ def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time:
     tp = None
     try:
         first, compiled, one = tm.first_steps()
+        while sim.time < start_time:  # untimed: the blocks then time a flowing state
+            sim.advance()
+        row["start_time_s"] = sim.time
         row["first_step_s"] = first
         row["jit"] = "compiled" if compiled else "ready"
         row["alloc_bytes_per_particle"] = st.bytes_allocated() / n
@@ -575,7 +578,7 @@ def columns() -> list[str]:
     return (["particles_requested", "particles", "threads", "precision", "dim", "steps", "repeat",
              "jit_compile_s", "first_step_s", "compile_s", "jit", "ms_per_step", "ms_min", "ms_max", "ms_q1",
              "ms_q3", "steps_per_s", "particle_steps_per_s", "pair_interactions_per_s",
-             "mean_neighbours", "sim_s_per_wall_s", "steps_per_build", "dt_s"]
+             "mean_neighbours", "sim_s_per_wall_s", "steps_per_build", "start_time_s", "dt_s"]
             + [f"fused_{k}_ms" for k in FUSED_PHASES]
             + ["step_ms", "fused_coverage", "untimed_ms_per_step", "timer_overhead_pct",
                "clock_cost_pct"]
@@ -1149,6 +1152,10 @@ def _check_out(path: str | None, what: str) -> None:
               help=f"Steps per timed block (default: enough for --min-time, {MIN_BLOCK}..2000).")
 @click.option("--min-time", type=click.FloatRange(0, None, min_open=True), default=0.3,
               show_default=True, help="Seconds per timed block when --steps is not given.")
+@click.option("--start-time", type=click.FloatRange(0, None), default=0.0, show_default=True,
+              help="Scene seconds to run, untimed, before the timed blocks (the dam break "
+                   "starts at rest: with 0 the blocks time a fluid that has barely moved, "
+                   "which rebuilds its neighbour lists less often than a flowing one).")
 @click.option("--repeat", type=click.IntRange(1, None), default=5, show_default=True,
               help="Timed blocks per count (all from the same state); the median is reported.")
 @click.option("--threads", "threads_text", metavar="K[,K...]",
@@ -1178,7 +1185,8 @@ def _check_out(path: str | None, what: str) -> None:
               help="With --accuracy: scene seconds per run (default: each scene's own; "
                    "--quick: 0.1 s in 2D, 0.05 s in 3D).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress lines.")
-def bench_command(counts, scene, overrides, steps, min_time, repeat, threads_text, precision,
+def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat, threads_text,
+                  precision,
                   csv_path, json_path, plot_path, phases, overhead, output_frames, accuracy, quick,
                   problems, duration, quiet):
     """Time the solver against particle count (the paper's Section 4.3 and Figures 3-4).
@@ -1229,7 +1237,7 @@ def bench_command(counts, scene, overrides, steps, min_time, repeat, threads_tex
                 log(f"bench: {exact:,} particles (asked {req:,}), {t_eff} thread(s) ...")
                 row = bench_point(sc, req, steps=steps, repeat=repeat, min_time=min_time,
                                   output_frames=output_frames, overhead=overhead, phased=phases,
-                                  log=log)
+                                  start_time=start_time, log=log)
                 row["threads"] = t_eff
                 row["jit_compile_s"] = jit["production_s"]
                 rows.append(row)
