@@ -80,7 +80,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (pack_pass)
 
     @pjit
-    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, prm, acc):
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, prm, acc, ref):
         """pk: the packed particle rows (pack_pass), one cache line per neighbour."""
         z = prm[L.ZERO]
         amax = z
@@ -105,7 +105,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
             rhoi = rho[i]
             rinvi = pk[i, SRINV]
             pi = prs[i]
-            wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)  # as the density passes
+            # the walls chosen at the list build, as the density passes
+            wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1, P2)
             ax = z
             ay = z
             az = z

@@ -214,8 +214,11 @@ def nearer_wall(x, lo, hi):
 
 @jit
 def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
-    """The nearer wall on each non-periodic axis (0 on periodic ones): the
-    positions a particle's ghost entries are mirrored across."""
+    """The nearer wall on each non-periodic axis (0 on periodic ones) of a particle
+    at (xi, yi, zi): the walls its ghost entries are mirrored across. The passes
+    that use the kept lists pass the position at the list build (ref), so the
+    choice stays the search's even if the particle has since crossed the middle
+    of a narrow domain."""
     wx = prm[L.ZERO]
     wy = prm[L.ZERO]
     wz = prm[L.ZERO]
@@ -418,7 +421,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     JBITS = L.JBITS
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, prs, pk):
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, prs, pk, ref):
         """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
         the pressure slot is left for forces.pack_pressure)."""
         h2 = prm[L.H2]
@@ -430,7 +433,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
             xi = pos[0, i]
             yi = pos[1, i]
             zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
-            wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
+            wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1, P2)
             acc = prm[L.ZERO]
             c = 0
             for k in range(nl[i]):

@@ -148,14 +148,14 @@ class Stepper:
                                     np.int32)
                 self.grows += 1
         self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
-                               self.rho, self.prs, self.pk)
+                               self.rho, self.prs, self.pk, self.ref)
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                     self.nbr, self.nn, self.prm, self.acc)
+                                     self.nbr, self.nn, self.prm, self.acc, self.ref)
 
     def update(self, dt) -> int:
         """Advance by dt; mark the list stale once a particle has moved half the skin.
@@ -215,12 +215,12 @@ class Stepper:
         t3 = clock()
         forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
         self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.nn, prm, self.acc)
+                                      self.nbr, self.nn, prm, self.acc, self.ref)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
             visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn,
-                 prm, self.acc)
+                 prm, self.acc, self.ref)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))

@@ -115,3 +115,32 @@ def test_a_run_with_a_skin_equals_the_run_without_to_round_off(dim):
     assert b1 < 0.6 * b0  # the skin saved builds (skin 0 rebuilds on every step that moved)
     scale = small_scene(dim)["fluid"]["spacing"]
     assert np.abs(p1 - p0).max() < 1e-8 * scale
+
+
+def test_a_particle_crossing_the_middle_of_a_narrow_domain_keeps_its_wall(monkeypatch):
+    # in a domain narrower than 2 h a particle near the middle lists ghosts
+    # across the wall nearer at the build; when it moves past the middle before the next
+    # build, the passes must keep mirroring across that wall (the one its entries were
+    # searched for), not switch to the other one
+    import test_grid
+
+    rng = np.random.default_rng(7)
+    h, skin = 0.1, 0.3
+    pts = np.column_stack([rng.uniform(0, 0.15, 120), rng.uniform(0, 1, 120), rng.uniform(0, 1, 120)])
+    pts[0] = [0.0745, 0.5, 0.5]  # 0.0005 left of the middle, within h of both walls
+    pts[1] = [0.01, 0.5, 0.5]  # its ghost across the low wall is 0.085 from particle 0
+    pts[2] = [0.14, 0.51, 0.5]  # and this one's across the high wall
+    sim = stepper_with(pts, h, [0, 0, 0], [0.15, 1, 1], walls="mirror")
+    s = sim.stepper
+    s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
+    s.cell_min = h * (1 + skin) / L.REACH
+    s.neighbour_pass()
+    k = int(np.flatnonzero(s.ids[: s.n] == 0)[0])
+    s.pos[0, k] += 0.001  # now 0.0005 right of the middle, far less than half the skin
+    s.density(build=False)
+    assert any(e >> L.JBITS & 1 for e in s.nbr[k, : s.nn[k]])  # it does have x-ghosts
+    ref = {tuple(np.round(s.pos[:, i], 12)): s.ref[:, i].astype(float) for i in range(s.n)}
+    original = test_grid.nearest_walls
+    monkeypatch.setattr(test_grid, "nearest_walls", lambda x, *a: original(
+        ref[tuple(np.round(np.asarray(x), 12))], *a))
+    lists_equal_brute_force(sim, mirror=True)
