@@ -374,24 +374,17 @@ def build_search_pass(ch: L.Choices):
                     nbr[i, 0] = i
                     break
             if MIRROR:
-                # the nearer wall on each non-periodic axis, mirrored across if within the cutoff
+                # the nearer wall on each non-periodic axis (the rule every pass uses),
+                # mirrored across if within the cutoff
+                wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
                 mask = 0
-                mx, my, mz = xi, yi, zi  # i's image across every wall in the mask
-                if not P0:
-                    w = nearer_wall(xi, prm[L.DLO], prm[L.DHI])
-                    if abs(xi - w) < hc:
-                        mask |= 1
-                        mx = w + w - xi
-                if not P1:
-                    w = nearer_wall(yi, prm[L.DLO + 1], prm[L.DHI + 1])
-                    if abs(yi - w) < hc:
-                        mask |= 2
-                        my = w + w - yi
-                if DIM == 3 and not P2:
-                    w = nearer_wall(zi, prm[L.DLO + 2], prm[L.DHI + 2])
-                    if abs(zi - w) < hc:
-                        mask |= 4
-                        mz = w + w - zi
+                if not P0 and abs(xi - wx) < hc:
+                    mask |= 1
+                if not P1 and abs(yi - wy) < hc:
+                    mask |= 2
+                if DIM == 3 and not P2 and abs(zi - wz) < hc:
+                    mask |= 4
+                mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
                 S = mask
                 while S != 0:  # the nonempty subsets of mask
                     k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,

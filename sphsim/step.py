@@ -106,7 +106,6 @@ class Stepper:
         self.passes = compiled_passes(ch, phased)
         self.phases = PHASES if phased else FUSED_PHASES
         self.phase_time = dict.fromkeys(self.phases, 0.0)
-        self.kmax = 0
         self.grows = 0
 
     # -- phases ------------------------------------------------------------
@@ -140,7 +139,6 @@ class Stepper:
             while True:
                 kmax = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr,
                               self.nl, self.ref)
-                self.kmax = kmax
                 if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
                     break
                 # more entries than the list holds (a compressed state): grow and redo
