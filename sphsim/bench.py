@@ -455,9 +455,10 @@ class _Timing:
         self.untimed.append((clock() - t0) / steps)
 
     def coverage(self) -> float:
-        """Sum of the phase times / the whole step, over all blocks (not medians)."""
-        tot = sum(sum(ph.values()) for ph in self.phases)
-        return tot / sum(self.inner) if sum(self.inner) > 0 else float("nan")
+        """Sum of the phase times / the whole step: the median over the blocks, so that
+        one block a busy machine interrupted between two clock reads does not set it."""
+        r = [sum(ph.values()) / w for ph, w in zip(self.phases, self.inner) if w > 0]
+        return float(np.median(r)) if r else float("nan")
 
     def phase_ms(self, name) -> float:
         return float(np.median([ph.get(name, 0.0) for ph in self.phases])) * 1e3

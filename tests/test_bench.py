@@ -130,8 +130,8 @@ def test_untimed_step_is_the_step():
 
 def test_speed_run_times_every_phase(in_tmp, cli):
     write_scene("small.toml", small_scene(2))
-    r = cli("bench", "--scene", "small.toml", "--particles", "300,600", "--steps", "4",
-            "--repeat", "2", "--threads", "1", "--csv", "out.csv", "--json", "out.json",
+    r = cli("bench", "--scene", "small.toml", "--particles", "600,1200", "--steps", "10",
+            "--repeat", "3", "--threads", "1", "--csv", "out.csv", "--json", "out.json",
             "--plot", "speed.png", "--quiet")
     assert r.exit_code == 0, r.output
     for word in ("ms/step", "steps/s", "growth exponent", "machine:", "JIT"):
@@ -140,7 +140,7 @@ def test_speed_run_times_every_phase(in_tmp, cli):
         reader = csv.DictReader(f)
         assert reader.fieldnames == bench.columns()
         rows = list(reader)
-    assert [int(x["particles_requested"]) for x in rows] == [300, 600]
+    assert [int(x["particles_requested"]) for x in rows] == [600, 1200]
     doc = json.loads((in_tmp / "out.json").read_text())
     assert doc["columns"] == bench.columns()
     assert all(list(row) == bench.columns() for row in doc["rows"])
