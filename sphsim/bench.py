@@ -440,7 +440,7 @@ class _Timing:
         self.inner.append(sim.wall_steps / steps)
         self.phases.append({k: v / steps for k, v in st.phase_time.items()})
         self.sims.append((sim.time - t_sim) / wall)
-        self.pairs.append(int(st.nn[:st.n].sum()))
+        self.pairs.append(int(st.neighbour_counts().sum()))
         self.builds.append(st.builds - b0)
         return steps
 

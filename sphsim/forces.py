@@ -28,7 +28,7 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
-from .grid import min_image, walls_of
+from .grid import min_image, mirror_point, walls_of
 from .jit import jit, pjit
 from .kernels import lap_visc
 
@@ -58,6 +58,71 @@ def grad_over_r(r, prm, kind):
     return prm[L.CG] * d * d / r
 
 
+@jit
+def force_segment(i, a, b, GHOSTS, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, wx, wy, wz,
+                  nbr, pk, prm, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
+                  GRADK, MORRISK):
+    """The acceleration of particle i from the entries nbr[i, a:b]; mirror code only in
+    the ghost segment (GHOSTS; like the other choices, a constant at each call site)."""
+    z = prm[L.ZERO]
+    h = prm[L.H]
+    m = prm[L.MASS]
+    eps = prm[L.EPS]
+    nu = prm[L.NU]
+    eta2 = prm[L.ETA2]
+    tiny = prm[L.TINY]
+    tiny2 = prm[L.TINY2]
+    SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (grid.pack_row)
+    ax = z
+    ay = z
+    az = z
+    for k in range(a, b):
+        e = nbr[i, k]
+        j = np.uint32(e & L.JMASK)  # unsigned: no negative-index wraparound per load
+        xj = pk[j, 0]
+        yj = pk[j, 1]
+        zj = pk[j, 2] if DIM == 3 else z
+        vxj = pk[j, DIM]
+        vyj = pk[j, DIM + 1]
+        vzj = pk[j, DIM + 2] if DIM == 3 else z
+        if GHOSTS:
+            S = e >> L.JBITS
+            xj, yj, zj = mirror_point(xj, yj, zj, S, wx, wy, wz, DIM)
+            if NOSLIP:  # the whole velocity reversed
+                vxj = -vxj
+                vyj = -vyj
+                vzj = -vzj
+            else:  # free slip: the normal components
+                vxj, vyj, vzj = mirror_point(vxj, vyj, vzj, S, z, z, z, DIM)
+        dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
+        inv = rinvi * pk[j, SRINV]
+        if r2 > tiny2:
+            r = np.sqrt(r2)
+        else:  # coincident: a tiny separation along x, sign by index
+            dx = tiny if i > j else -tiny
+            dy = z
+            dz = z
+            r = abs(dx)
+        if PRESSURE:
+            f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, prm, GRADK)
+            ax += f * dx
+            ay += f * dy
+            az += f * dz
+        if MUELLER:
+            f = eps * m * inv * lap_visc(r, h, prm[L.CL])
+            ax += f * (vxj - vxi)
+            ay += f * (vyj - vyi)
+            az += f * (vzj - vzi)
+        if MORRIS:
+            one = prm[L.ONE]
+            rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (one / rinvi + one / pk[j, SRINV])
+            f = m * nu * rsum * inv * grad_over_r(r, prm, MORRISK) * (r * r) / (r * r + eta2)
+            ax -= f * (vxi - vxj)
+            ay -= f * (vyi - vyj)
+            az -= f * (vzi - vzj)
+    return ax, ay, az
+
+
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
                      external: bool = False):
     """A pass over the neighbour list computing the pressure and/or viscosity
@@ -75,23 +140,16 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     # 0 spiky, 1 spiky_paper, 2/3/4 the gradient of the density kernel (poly6/paper16/wendland)
     GRADK = ch.gradient_kernel if ch.gradient_kernel < 2 else 2 + ch.density_kernel
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
-    JMASK = L.JMASK
-    JBITS = L.JBITS
-    SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (pack_pass)
+    SRINV = 2 * DIM + 1  # the 1 / rho slot of pk (grid.pack_row)
 
     @pjit
-    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, prm, acc, ref):
-        """pk: the packed particle rows (pack_pass), one cache line per neighbour."""
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, nr, ng, prm, acc, ref):
+        """pk: the packed particle rows (pack_pass), one cache line per neighbour. The
+        real neighbours are nbr[i, 1:nn[i]], the wall ghosts nbr[i, nr[i]:nr[i] + ng[i]]
+        (grid.build_list_density_pass)."""
         z = prm[L.ZERO]
         amax = z
         vmax = z
-        h = prm[L.H]
-        m = prm[L.MASS]
-        eps = prm[L.EPS]
-        nu = prm[L.NU]
-        eta2 = prm[L.ETA2]
-        tiny = prm[L.TINY]
-        tiny2 = prm[L.TINY2]
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
@@ -102,69 +160,22 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
             vxi = vel[0, i]
             vyi = vel[1, i]
             vzi = vel[2, i] if DIM == 3 else z
-            rhoi = rho[i]
-            rinvi = pk[i, SRINV]
-            pi = prs[i]
-            # the walls chosen at the list build, as the density passes
-            wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1, P2)
-            ax = z
-            ay = z
-            az = z
-            for k in range(1, nn[i]):  # entry 0 is i itself
-                e = nbr[i, k]
-                j = np.uint32(e & JMASK)  # unsigned: no negative-index wraparound per load
-                xj = pk[j, 0]
-                yj = pk[j, 1]
-                zj = pk[j, 2] if DIM == 3 else z
-                vxj = pk[j, DIM]
-                vyj = pk[j, DIM + 1]
-                vzj = pk[j, DIM + 2] if DIM == 3 else z
-                if MIRROR:
-                    S = e >> JBITS
-                    if S != 0:
-                        if S & 1:
-                            xj = wx + wx - xj
-                            vxj = -vxj
-                        if S & 2:
-                            yj = wy + wy - yj
-                            vyj = -vyj
-                        if DIM == 3 and S & 4:
-                            zj = wz + wz - zj
-                            vzj = -vzj
-                        if NOSLIP:
-                            vxj = -pk[j, DIM]
-                            vyj = -pk[j, DIM + 1]
-                            if DIM == 3:
-                                vzj = -pk[j, DIM + 2]
-                dx = xi - xj
-                dy = yi - yj
-                dz = zi - zj
-                dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
-                inv = rinvi * pk[j, SRINV]
-                if r2 > tiny2:
-                    r = np.sqrt(r2)
-                else:  # coincident: a tiny separation along x, sign by index
-                    dx = tiny if i > j else -tiny
-                    dy = z
-                    dz = z
-                    r = abs(dx)
-                if PRESSURE:
-                    f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, prm, GRADK)
-                    ax += f * dx
-                    ay += f * dy
-                    az += f * dz
-                if MUELLER:
-                    f = eps * m * inv * lap_visc(r, h, prm[L.CL])
-                    ax += f * (vxj - vxi)
-                    ay += f * (vyj - vyi)
-                    az += f * (vzj - vzi)
-                if MORRIS:
-                    one = prm[L.ONE]
-                    rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (one / rinvi + one / pk[j, SRINV])
-                    f = m * nu * rsum * inv * grad_over_r(r, prm, MORRISK) * (r * r) / (r * r + eta2)
-                    ax -= f * (vxi - vxj)
-                    ay -= f * (vyi - vyj)
-                    az -= f * (vzi - vzj)
+            # entry 0 is i itself
+            ax, ay, az = force_segment(i, 1, nn[i], False, xi, yi, zi, vxi, vyi, vzi, rho[i],
+                                       pk[i, SRINV], prs[i], z, z, z, nbr, pk, prm, lx, ly, lz,
+                                       DIM, P0, P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
+                                       GRADK, MORRISK)
+            if MIRROR:
+                # the walls chosen at the list build, as the density passes
+                wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1,
+                                      P2)
+                gx, gy, gz = force_segment(i, nr[i], nr[i] + ng[i], True, xi, yi, zi, vxi, vyi,
+                                           vzi, rho[i], pk[i, SRINV], prs[i], wx, wy, wz, nbr,
+                                           pk, prm, lx, ly, lz, DIM, P0, P1, P2, NOSLIP,
+                                           PRESSURE, MUELLER, MORRIS, GRADK, MORRISK)
+                ax += gx
+                ay += gy
+                az += gz
             if EXTERNAL:
                 ax += prm[L.G]
                 ay += prm[L.G + 1]

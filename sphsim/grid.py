@@ -320,13 +320,15 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
                 else:
                     s = cstart[row + xa]
                     e = cstart[row + xb + 1]
-                for j in range(s, e):
+                # unsigned indices: a signed one gets numba's negative-index wraparound
+                # test per load, which cost a fifth of the search (benchmarks/PERF_LOG.md)
+                for j in range(np.uint64(s), np.uint64(e)):
                     dx = px - pos[0, j]
                     dy = py - pos[1, j]
                     dz = pz - pos[2, j] if DIM == 3 else dx - dx
                     dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
                     # branch-free compaction: write always, advance if inside
-                    nbr[i, min(k, kl)] = j | tag
+                    nbr[i, np.uint64(min(k, kl))] = np.int32(j) | tag
                     k += r2 < hc2
     return k
 
@@ -351,8 +353,9 @@ def build_search_pass(ch: L.Choices):
     JBITS = L.JBITS
 
     @pjit
-    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, ref):
-        """Returns the longest list (one at or above nbr.shape[1] means overflow)."""
+    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, ref):
+        """Returns the longest list (one at or above nbr.shape[1] means overflow); nr[i]:
+        where the ghost entries start in row i."""
         kcap = nbr.shape[1]
         kl = kcap - 1
         hc = prm[L.HC]
@@ -367,8 +370,9 @@ def build_search_pass(ch: L.Choices):
             if DIM == 3:
                 ref[2, i] = zi
             k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2)
+            nr[i] = min(k, kcap)
             # i itself to slot 0 (the density includes it; the force pass starts after it)
-            for t in range(min(k, kcap)):
+            for t in range(nr[i]):
                 if nbr[i, t] == i:
                     nbr[i, t] = nbr[i, 0]
                     nbr[i, 0] = i
@@ -398,11 +402,51 @@ def build_search_pass(ch: L.Choices):
     return search_pass
 
 
+@jit
+def mirror_point(xj, yj, zj, S, wx, wy, wz, DIM):
+    """(xj, yj, zj) mirrored across the walls (wx, wy, wz) on the axes in S."""
+    if S & 1:
+        xj = wx + wx - xj
+    if S & 2:
+        yj = wy + wy - yj
+    if DIM == 3 and S & 4:
+        zj = wz + wz - zj
+    return xj, yj, zj
+
+
+@jit
+def density_segment(i, a, b, GHOSTS, xi, yi, zi, wx, wy, wz, pos, nbr, prm, lx, ly, lz,
+                    DIM, P0, P1, P2, KERNEL):
+    """The kernel sum over nbr[i, a:b] at (xi, yi, zi), partitioned in place (the
+    entries within h first, branch-free: swap entry k with slot c, advance c if
+    inside h); returns (sum, how many are within h). Mirror code only in the ghost
+    segment (GHOSTS, a constant at each call site, like the other choices)."""
+    h2 = prm[L.H2]
+    acc = prm[L.ZERO]
+    c = a
+    for k in range(a, b):
+        e = nbr[i, k]
+        j = e & L.JMASK
+        xj = pos[0, j]
+        yj = pos[1, j]
+        zj = pos[2, j] if DIM == 3 else prm[L.ZERO]
+        if GHOSTS:
+            xj, yj, zj = mirror_point(xj, yj, zj, e >> L.JBITS, wx, wy, wz, DIM)
+        dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
+        acc += kern(r2, prm, KERNEL)
+        f = nbr[i, c]
+        nbr[i, c] = e
+        nbr[i, k] = f
+        c += r2 < h2
+    return acc, c - a
+
+
 def build_list_density_pass(ch: L.Choices, with_eos: bool):
     """The density between list builds: the same sum over the kept list (entries
-    beyond h add exactly zero), reordering each row in place so that the entries
-    now closer than h come first (nn[i] of them) for the force pass. With
-    `with_eos` the pressure is computed in the same pass."""
+    beyond h add exactly zero), reordering each of the row's two segments (real
+    particles, wall ghosts) in place so that the entries now closer than h come
+    first (nn[i] and ng[i] of them) for the force pass. With `with_eos` the
+    pressure is computed in the same pass."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -410,14 +454,11 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     EOS = with_eos
     TAIT = ch.eos == L.EOS_TAIT
     CLAMP = ch.clamp
-    JMASK = L.JMASK
-    JBITS = L.JBITS
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, rho, prs, pk, ref):
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, nr, ng, rho, prs, pk, ref):
         """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
         the pressure slot is left for forces.pack_pressure)."""
-        h2 = prm[L.H2]
         mc = prm[L.MASS] * prm[L.CW]
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
@@ -427,33 +468,14 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
             yi = pos[1, i]
             zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
             wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1, P2)
-            acc = prm[L.ZERO]
-            c = 0
-            for k in range(nl[i]):
-                e = nbr[i, k]
-                j = e & JMASK
-                xj = pos[0, j]
-                yj = pos[1, j]
-                zj = pos[2, j] if DIM == 3 else prm[L.ZERO]
-                if MIRROR:
-                    S = e >> JBITS
-                    if S != 0:
-                        if S & 1:
-                            xj = wx + wx - xj
-                        if S & 2:
-                            yj = wy + wy - yj
-                        if DIM == 3 and S & 4:
-                            zj = wz + wz - zj
-                dx = xi - xj
-                dy = yi - yj
-                dz = zi - zj
-                dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
-                acc += kern(r2, prm, PAPER16)
-                # branch-free partition: swap entry k with slot c, advance c if inside h
-                f = nbr[i, c]
-                nbr[i, c] = e
-                nbr[i, k] = f
-                c += r2 < h2
+            acc, c = density_segment(i, 0, nr[i], False, xi, yi, zi, wx, wy, wz, pos, nbr,
+                                     prm, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
+            nn[i] = c
+            if MIRROR:
+                ga, c = density_segment(i, nr[i], nl[i], True, xi, yi, zi, wx, wy, wz, pos,
+                                        nbr, prm, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
+                acc += ga
+                ng[i] = c
             r = mc * acc
             rho[i] = r
             p = prm[L.ZERO]
@@ -461,6 +483,5 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 p = pressure(r, prm, TAIT, CLAMP)
                 prs[i] = p
             pack_row(pk, i, xi, yi, zi, vel, p, prm[L.ONE] / r, r, DIM)
-            nn[i] = c
 
     return list_density_pass

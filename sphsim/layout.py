@@ -11,10 +11,13 @@ share compiled (and cached) code.
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
 Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
-(1 + kernel.skin) h at the last build, those closer than h first (nbr[i, :nn[i]]),
-so the force pass reads only those; entry 0 is i itself (it counts in the density,
-the force pass starts after it). The nearest wall on an axis is the nearer
-of the two (the same rule in every pass), mirrored across when within the cutoff.
+(1 + kernel.skin) h at the last build: first the real particles (S = 0,
+nbr[i, :nr[i]]), then the wall ghosts (nbr[i, nr[i]:nl[i]]), so the loops over
+real neighbours carry no mirror code. Each segment holds its entries closer than
+h first (nbr[i, :nn[i]] and nbr[i, nr[i]:nr[i] + ng[i]]), so the force pass reads
+only those; entry 0 is i itself (it counts in the density, the force pass starts
+after it). The nearest wall on an axis is the nearer of the two (the same rule in
+every pass), mirrored across when within the cutoff.
 """
 
 from __future__ import annotations

@@ -157,12 +157,12 @@ class Simulation:
         per_particle *= np.dtype(self.scene["output.precision"]).itemsize
         per_particle += 8 * ("id" in fields)
         n_end = s.capacity
-        interior = s.nn[:n] - 1  # each list holds the particle itself
+        interior = s.neighbour_counts() - 1  # each list holds the particle itself
         return dict(
             particles=n, capacity=s.capacity,
             lattice_neighbours=self.lattice_neighbours,
             mean_neighbours=float(interior.mean()) if interior.size else 0.0,
-            max_neighbours=int(s.nn[:n].max()) - 1 if n else 0,
+            max_neighbours=int(interior.max()) if n else 0,
             density_ratio=(float(ratio.mean()), float(ratio.min()), float(ratio.max())) if n else (0, 0, 0),
             dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity,
             dt=fixed if fixed > 0 else min(lim.smallest(), self.scene["time.dt_max"]),

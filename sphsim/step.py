@@ -85,8 +85,12 @@ class Stepper:
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        self.nn = np.zeros(cap, np.int32)  # neighbours closer than h: nbr[i, :nn[i]]
-        self.nl = np.zeros(cap, np.int32)  # the whole list (within the skin): nbr[i, :nl[i]]
+        # row i of nbr (layout.py): real particles nbr[i, :nr[i]], those closer than h
+        # first (nn[i]); then wall ghosts nbr[i, nr[i]:nl[i]], those closer than h first (ng[i])
+        self.nn = np.zeros(cap, np.int32)
+        self.nl = np.zeros(cap, np.int32)
+        self.nr = np.zeros(cap, np.int32)
+        self.ng = np.zeros(cap, np.int32)
         self.ref = np.zeros((dim, cap), dt)  # positions at the last list build
         self.stale = True  # the list must be rebuilt before the next density
         self.builds = 0  # list builds so far
@@ -138,7 +142,7 @@ class Stepper:
             self.stale = False
             while True:
                 kmax = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr,
-                              self.nl, self.ref)
+                              self.nl, self.nr, self.ref)
                 if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
                     break
                 # more entries than the list holds (a compressed state): grow and redo
@@ -146,14 +150,15 @@ class Stepper:
                                     np.int32)
                 self.grows += 1
         self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
-                               self.rho, self.prs, self.pk, self.ref)
+                               self.nr, self.ng, self.rho, self.prs, self.pk, self.ref)
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                     self.nbr, self.nn, self.prm, self.acc, self.ref)
+                                     self.nbr, self.nn, self.nr, self.ng, self.prm, self.acc,
+                                     self.ref)
 
     def update(self, dt) -> int:
         """Advance by dt; mark the list stale once a particle has moved half the skin.
@@ -164,6 +169,16 @@ class Stepper:
         if not d2 <= self.prm[L.SKIN2]:
             self.stale = True
         return nbad
+
+    def neighbours(self, i: int) -> np.ndarray:
+        """Row i's entries closer than h at the last density (i itself first)."""
+        r = self.nbr[i]
+        return np.concatenate([r[: self.nn[i]], r[self.nr[i]: self.nr[i] + self.ng[i]]])
+
+    def neighbour_counts(self) -> np.ndarray:
+        """Per particle, the entries closer than h (the particle itself included)."""
+        n = self.n
+        return self.nn[:n] + (self.ng[:n] if self.ch.mirror else 0)
 
     def neighbour_pass(self):
         """Grid, density and pressure only (the start-up summary and frame 0)."""
@@ -213,12 +228,12 @@ class Stepper:
         t3 = clock()
         forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
         self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.nn, prm, self.acc, self.ref)
+                                      self.nbr, self.nn, self.nr, self.ng, prm, self.acc, self.ref)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn,
-                 prm, self.acc, self.ref)
+            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn, self.nr,
+                 self.ng, prm, self.acc, self.ref)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))
@@ -249,6 +264,6 @@ class Stepper:
         return k
 
     def bytes_allocated(self) -> int:
-        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl,
+        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng,
                   self.ref, self.nbr, self.cstart]
         return int(sum(a.nbytes for a in arrays))

@@ -120,10 +120,14 @@ def check_against_brute_force(sim, points, mirror=False):
     sure, maybe, wsum = brute_force(pos, h, lo, hi, periodic, mirror, sc["kernel.density"])
     m = sc["fluid.mass"]
     for i in range(n):
-        entries = s.nbr[i, : s.nn[i]].astype(np.int64)
+        entries = s.neighbours(i).astype(np.int64)
         got = [(int(e & L.JMASK), int(e >> L.JBITS)) for e in entries]
         assert len(got) == len(set(got)), f"particle {i}: duplicate neighbour entries {got}"
-        assert s.nn[i] <= s.nbr.shape[1]
+        assert s.nl[i] <= s.nbr.shape[1]
+        # the row's layout: real particles (i itself first), then ghosts, each within h first
+        row = s.nbr[i, : s.nl[i]].astype(np.int64)
+        assert row[0] == i and all(row[: s.nr[i]] >> L.JBITS == 0)
+        assert all(row[s.nr[i]:] >> L.JBITS != 0)
         found = set(got) - {(i, 0)}  # a particle may list itself (the force pass skips it)
         assert sure[i] - {(i, 0)} <= found <= maybe[i], (
             f"particle {i} at {pos[i]}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
@@ -131,7 +135,7 @@ def check_against_brute_force(sim, points, mirror=False):
         # float64 sums of <= a few hundred positive terms, grouped differently: 1e-12
         assert s.rho[i] == pytest.approx(m * wsum[i], rel=1e-12), f"density of particle {i}"
     if not mirror:
-        assert all(e >> L.JBITS == 0 for i in range(n) for e in s.nbr[i, : s.nn[i]])
+        assert all(e >> L.JBITS == 0 for i in range(n) for e in s.nbr[i, : s.nl[i]])
 
 
 @st.composite
@@ -254,7 +258,7 @@ def test_periodic_neighbours_across_the_seam():
     check_against_brute_force(sim, pts)
     s = sim.stepper
     k = {int(i): k for k, i in enumerate(s.ids[:5])}
-    seam = {int(e & L.JMASK) for e in s.nbr[k[0], : s.nn[k[0]]]}
+    seam = {int(e & L.JMASK) for e in s.neighbours(k[0])}
     assert k[1] in seam
 
 

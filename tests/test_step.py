@@ -29,9 +29,9 @@ def lists_equal_brute_force(sim, mirror):
     sure, maybe, wsum = brute_force(pos, sc["fluid.h"], sc["domain.lo"], sc["domain.hi"],
                                     sc["domain.periodic"], mirror, sc["kernel.density"])
     for i in range(n):
-        got = {(int(e & L.JMASK), int(e >> L.JBITS)) for e in s.nbr[i, : s.nn[i]]}
-        assert len(got) == s.nn[i], f"particle {i}: duplicate entries"
-        assert s.nn[i] <= s.nl[i]
+        got = {(int(e & L.JMASK), int(e >> L.JBITS)) for e in s.neighbours(i)}
+        assert len(got) == len(s.neighbours(i)), f"particle {i}: duplicate entries"
+        assert s.nn[i] <= s.nr[i] <= s.nl[i] and s.nr[i] + s.ng[i] <= s.nl[i]
         found = got - {(i, 0)}
         assert sure[i] - {(i, 0)} <= found <= maybe[i], (
             f"particle {i}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
@@ -50,7 +50,7 @@ def test_kept_lists_stay_exact_while_particles_move_less_than_half_the_skin(wall
     s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
     s.cell_min = h * (1 + skin) / L.REACH
     s.neighbour_pass()
-    assert s.nl[: s.n].sum() > s.nn[: s.n].sum()  # the skin shell holds entries
+    assert s.nl[: s.n].sum() > s.neighbour_counts().sum()  # the skin shell holds entries
     ref = s.pos[:, : s.n].copy()
     for _ in range(3):  # random moves, each to within 0.49 skin h of the build
         d = rng.normal(size=(3, s.n))
@@ -138,7 +138,7 @@ def test_a_particle_crossing_the_middle_of_a_narrow_domain_keeps_its_wall(monkey
     k = int(np.flatnonzero(s.ids[: s.n] == 0)[0])
     s.pos[0, k] += 0.001  # now 0.0005 right of the middle, far less than half the skin
     s.density(build=False)
-    assert any(e >> L.JBITS & 1 for e in s.nbr[k, : s.nn[k]])  # it does have x-ghosts
+    assert any(e >> L.JBITS & 1 for e in s.neighbours(k))  # it does have x-ghosts
     ref = {tuple(np.round(s.pos[:, i], 12)): s.ref[:, i].astype(float) for i in range(s.n)}
     original = test_grid.nearest_walls
     monkeypatch.setattr(test_grid, "nearest_walls", lambda x, *a: original(
