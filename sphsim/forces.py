@@ -165,7 +165,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                                        pk[i, SRINV], prs[i], z, z, z, nbr, pk, prm, lx, ly, lz,
                                        DIM, P0, P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
                                        GRADK, MORRISK)
-            if MIRROR:
+            if MIRROR and ng[i] > 0:
                 # the walls chosen at the list build, as the density passes
                 wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1,
                                       P2)

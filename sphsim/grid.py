@@ -467,14 +467,19 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
             xi = pos[0, i]
             yi = pos[1, i]
             zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
-            wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1, P2)
-            acc, c = density_segment(i, 0, nr[i], False, xi, yi, zi, wx, wy, wz, pos, nbr,
+            z = prm[L.ZERO]
+            acc, c = density_segment(i, 0, nr[i], False, xi, yi, zi, z, z, z, pos, nbr,
                                      prm, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
             nn[i] = c
             if MIRROR:
-                ga, c = density_segment(i, nr[i], nl[i], True, xi, yi, zi, wx, wy, wz, pos,
-                                        nbr, prm, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
-                acc += ga
+                c = 0
+                if nl[i] > nr[i]:  # most particles are far from the walls: no ghosts
+                    wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM,
+                                          P0, P1, P2)
+                    ga, c = density_segment(i, nr[i], nl[i], True, xi, yi, zi, wx, wy, wz,
+                                            pos, nbr, prm, lx, ly, lz, DIM, P0, P1, P2,
+                                            PAPER16)
+                    acc += ga
                 ng[i] = c
             r = mc * acc
             rho[i] = r
