@@ -120,8 +120,9 @@ PARAMS: tuple[Param, ...] = (
       "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
     P("kernel", "skin", "float", "-", 0.15,
       "Verlet skin, as a fraction of h: the neighbour list holds the pairs closer than "
-      "(1 + skin) h and is rebuilt (grid, sort, search) only once some particle has moved "
-      "skin h / 2 since the last build, or after a frame is written; in between each step "
+      "(1 + skin) h and is rebuilt (grid, sort, search) only once two particles may have "
+      "moved skin h relative to each other since the last build (docs/physics.md), or after "
+      "a frame is written; in between each step "
       "recomputes distances over the list. Results equal to round-off for any skin; 0 searches "
       "every step (the paper's scheme). Larger skins rebuild less often but hold longer lists.",
       lo=0.0, hi=1.0),

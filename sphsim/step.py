@@ -9,8 +9,9 @@ each is taken around it, which costs two clock reads per phase per step.
 
 Neighbour lists are kept over steps (a Verlet list with a skin of
 kernel.skin x h): the grid is built, the particles sorted and the
-neighbour search run only when the list is stale: some particle has
-moved half the skin since the last build (measured in the update pass), or
+neighbour search run only when the list is stale: it may miss a pair
+(Stepper.update: the relative displacement of two particles may have
+reached the skin; measured in the update pass), or
 the state was set from outside (start, resume, emitted particles, a written
 frame: so a run and its --resume rebuild at the same steps and stay bit for
 bit equal). Other steps sum the density over the kept lists. The grid and
@@ -161,13 +162,26 @@ class Stepper:
                                      self.ref)
 
     def update(self, dt) -> int:
-        """Advance by dt; mark the list stale once a particle has moved half the skin.
-        Returns the number of particles the watch flagged."""
-        nbad, d2 = self.passes["update"](self.pos, self.vel, self.acc, self.rho, self.n,
-                                         self.dtype.type(dt), self.prm, self.obst, self.flags,
-                                         self.ref)
-        if not d2 <= self.prm[L.SKIN2]:
-            self.stale = True
+        """Advance by dt; mark the list stale once it may miss a pair. Returns the number
+        of particles the watch flagged.
+
+        A pair missing from the list was at least (1 + skin) h apart at the build, so
+        it is still farther than h while its relative displacement |d_i - d_j| stays
+        below skin h (for a wall ghost, d_j mirrored). Two bounds on it, the list kept
+        while either holds: twice the largest displacement, and the diagonal of the
+        bounding box of all displacements (with the mirrored ones of the particles
+        near a wall): a fluid that moves together, such as a surge along the floor,
+        keeps its lists longer under the second."""
+        nbad, d2, l0, l1, l2, h0, h1, h2 = self.passes["update"](
+            self.pos, self.vel, self.acc, self.rho, self.n, self.dtype.type(dt), self.prm,
+            self.obst, self.flags, self.ref)
+        skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
+        if not d2 <= skin2:
+            box2 = (float(h0) - float(l0)) ** 2 + (float(h1) - float(l1)) ** 2
+            if self.ch.dim == 3:
+                box2 += (float(h2) - float(l2)) ** 2
+            if not (box2 <= 4.0 * skin2 and math.isfinite(d2)):  # inf: a NaN position
+                self.stale = True
         return nbad
 
     def neighbours(self, i: int) -> np.ndarray:

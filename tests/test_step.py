@@ -70,22 +70,81 @@ def small_sim(skin, dim=2, **over):
     return Simulation(parse_scene(toml_text(t), "skin.toml"))
 
 
-def test_the_step_rebuilds_exactly_when_a_particle_has_moved_half_the_skin():
-    sim = small_sim(0.2)
-    s = sim.stepper
-    s.neighbour_pass()
-    half = 0.5 * 0.2 * sim.h
+def moved(s, d, dt=1e-3):
+    """Stepper.update moving every particle by d (dim, n) from where it is; returns stale."""
+    s.stale = False
     s.acc[:, : s.n] = 0.0
-    s.vel[:, : s.n] = 0.0
-    s.vel[0, 7] = 0.9 * half / 1e-3  # moves 0.9 of half the skin in one step of 1 ms
-    s.update(1e-3)
-    assert not s.stale
-    s.vel[0, 7] = 0.2 * half / 1e-3  # now 1.1 x: the list must be rebuilt
-    s.update(1e-3)
-    assert s.stale
-    builds = s.builds
-    sim.advance()
-    assert s.builds == builds + 1 and not s.stale
+    s.vel[:, : s.n] = d / dt
+    s.update(dt)
+    return s.stale
+
+
+def skin_stepper(points, walls="mirror", h=0.1, skin=0.3, hi=(1, 1, 1)):
+    sim = stepper_with(points, h, [0, 0, 0], list(hi), walls=walls)
+    s = sim.stepper
+    s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
+    s.cell_min = h * (1 + skin) / L.REACH
+    s.neighbour_pass()
+    return sim, s
+
+
+def test_the_list_is_kept_exactly_while_one_of_the_two_bounds_holds():
+    h, skin = 0.1, 0.3
+    sk = skin * h
+    rng = np.random.default_rng(0)
+    middle = rng.uniform(0.4, 0.6, (40, 3))  # farther than 2 list cutoffs (0.26) from every wall
+    sim, s = skin_stepper(middle)
+    one = np.zeros((3, s.n))
+    one[0, 7] = 0.45 * sk
+    assert not moved(s, one)  # less than half the skin: both bounds hold
+    one[0, 7] = 0.1 * sk
+    assert not moved(s, one)  # 0.55 skin in all, alone: the box of displacements is 0.55 skin wide
+    two = np.zeros((3, s.n))
+    two[0, 3] = -0.56 * sk  # the two now approach each other by 1.11 skin: both bounds fail
+    assert moved(s, two)
+    s.neighbour_pass()
+    together = np.zeros((3, s.n))
+    together[1] = 2.0 * sk  # the whole fluid moves 2 skins: no pair moves relative to another
+    assert not moved(s, together)
+    s.density(build=False)
+    lists_equal_brute_force(sim, mirror=True)
+    # near a wall (within 2 cutoffs of it) a displacement normal to the wall counts mirrored:
+    # the particle's ghost approaches its neighbours by twice as much
+    sim, s = skin_stepper(np.vstack([middle, [[0.5, 0.05, 0.5]]]))
+    k = int(np.flatnonzero(s.ids[: s.n] == 40)[0])
+    one = np.zeros((3, s.n))
+    one[0, k] = 0.55 * sk  # along the wall: kept
+    assert not moved(s, one)
+    one[0, k] = 0.0
+    one[1, k] = -0.55 * sk  # 0.55 toward the floor, its ghost 0.55 up: 1.1 skin, rebuilt
+    assert moved(s, one)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kept_lists_stay_exact_under_the_box_bound(seed):
+    """Random common motions plus jitter; whenever the step keeps the list, it must
+    equal a fresh search (with mirror ghosts: the particles touch the walls along y
+    and z), and some kept lists must have had a particle move past half the skin
+    (the box bound at work: the common motion is mostly along x, where the
+    particles stay 2 cutoffs from the walls)."""
+    rng = np.random.default_rng(seed)
+    h, skin = 0.1, 0.3
+    sk = skin * h
+    pts = rng.uniform(0.0, 1.0, (600, 3)) * [2.0, 1.0, 1.0] + [0.5, 0.0, 0.0]
+    sim, s = skin_stepper(pts, hi=(3, 1, 1))
+    kept_past_half = 0
+    for _ in range(12):
+        s.neighbour_pass()
+        ref = s.pos[:, : s.n].copy()
+        d = (rng.normal(size=(3, 1)) * [[1.0], [0.1], [0.1]]) * rng.uniform(0, 1.5 * sk)
+        d = d + rng.normal(size=(3, s.n)) * rng.uniform(0, 0.2 * sk)
+        d = np.clip(ref + d, 1e-3, [[3 - 1e-3], [1 - 1e-3], [1 - 1e-3]]) - ref  # clear of the clamp
+        if not moved(s, d):
+            assert np.allclose(s.pos[:, : s.n], ref + d, atol=1e-12)
+            s.density(build=False)
+            lists_equal_brute_force(sim, mirror=True)
+            kept_past_half += np.linalg.norm(d, axis=0).max() > 0.5 * sk
+    assert kept_past_half > 0
 
 
 def test_writing_a_frame_or_setting_the_state_forces_a_rebuild():
