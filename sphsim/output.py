@@ -75,6 +75,18 @@ class Writer:
     def __init__(self, f: h5py.File, path: Path, fields: list[str], precision: str):
         self.f, self.path, self.fields = f, path, fields
         self.out_dtype = np.dtype(precision)
+        self._handles = None  # the datasets a frame writes, looked up once (h5py lookups are slow)
+
+    def _frame_handles(self):
+        if self._handles is None:
+            f = self.f
+            self._handles = ({name: f[f"particles/{name}"] for name in self.fields},
+                             {name: f[f"frames/{name}"] for name in
+                              ("time", "step", "wall", "offset", "count")},
+                             [{name: f[f"checkpoint/slot{slot}/{name}"]
+                               for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)],
+                             f["checkpoint/current"])
+        return self._handles
 
     # -- opening ------------------------------------------------------------
     @classmethod
@@ -208,13 +220,12 @@ class Writer:
         if self._wall0 is None:
             self._wall0 = _time.perf_counter() - self._resumed_wall
         try:
-            f = self.f
             n = sim.n
-            fr = f["frames"]
+            parts, fr = self._frame_handles()[:2]
             k = fr["time"].shape[0]
             off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
             for name in self.fields:
-                ds = f[f"particles/{name}"]
+                ds = parts[name]
                 data = sim.field(name)
                 ds.resize((off + n,) + ds.shape[1:])
                 ds[off:off + n] = data.astype(ds.dtype, copy=False)
@@ -235,18 +246,15 @@ class Writer:
                               "before it are kept and readable") from None
 
     def _checkpoint(self, sim) -> None:
-        f = self.f
-        cur = int(f["checkpoint/current"][()])
+        _, _, slots, cd = self._frame_handles()
+        cur = int(cd[()])
         slot = 1 if cur == 0 else 0
-        g = f[f"checkpoint/slot{slot}"]
         st = sim.get_state()
-        for name in ("pos", "vel", "ids", "meta"):
-            ds = g[name]
+        for name, ds in slots[slot].items():
             data = st[name]
             ds.resize(data.shape)
             ds[...] = data
             ds.flush()
-        cd = f["checkpoint/current"]
         cd[()] = slot
         cd.flush()
 

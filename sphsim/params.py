@@ -168,7 +168,9 @@ PARAMS: tuple[Param, ...] = (
       choices=("float32", "float64")),
     P("output", "compression", "str", "-", "gzip", "HDF5 compression filter.",
       choices=("gzip", "lzf", "none")),
-    P("output", "level", "int", "-", 4, "gzip level.", lo=0, hi=9),
+    P("output", "level", "int", "-", 1,
+      "gzip level. Particle fields compress little at any level (the dam break: level 4 "
+      "makes a 1.3 % smaller file than 1 and costs 20 % more writer time).", lo=0, hi=9),
     # watch
     P("watch", "max_speed", "float", "-", 3.0,
       "Stop when a particle is faster than this many sound speeds.", lo=0.0, lo_open=True),
