@@ -100,6 +100,7 @@ class Stepper:
         self.cstart = np.zeros(self.max_cells + 1, np.int32)
         self.box = np.zeros((2, 3), dt)
         self.part = np.zeros((grid.NCHUNK, 2, 3), dt)
+        self.upart = np.zeros((grid.NCHUNK, 8), dt)  # the update pass's per-chunk results
         self.gi = np.zeros(4, np.int64)
         self.gf = np.zeros(9, np.float64)
         self.periodic = np.array(ch.periodic, np.bool_)
@@ -174,7 +175,7 @@ class Stepper:
         keeps its lists longer under the second."""
         nbad, d2, l0, l1, l2, h0, h1, h2 = self.passes["update"](
             self.pos, self.vel, self.acc, self.rho, self.n, self.dtype.type(dt), self.prm,
-            self.obst, self.flags, self.ref)
+            self.obst, self.flags, self.ref, self.upart)
         skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
         if not d2 <= skin2:
             box2 = (float(h0) - float(l0)) ** 2 + (float(h1) - float(l1)) ** 2
