@@ -144,7 +144,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
 
     @pjit
     def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, nr, ng, prm, acc, ref):
-        """pk: the packed particle rows (pack_pass), one cache line per neighbour. The
+        """pk: the packed particle rows (grid.pack_row), one cache line per neighbour. The
         real neighbours are nbr[i, 1:nn[i]], the wall ghosts nbr[i, nr[i]:nr[i] + ng[i]]
         (grid.build_list_density_pass)."""
         z = prm[L.ZERO]
