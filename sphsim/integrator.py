@@ -59,7 +59,7 @@ def build_update_pass(ch: L.Choices):
             hi1 = -inf
             hi2 = -inf
             for i in range(c * size, min(n, (c + 1) * size)):
-                v2 = prm[L.ZERO]
+                v2 = z
                 ok = True
                 for a in range(DIM):
                     v = vel[a, i] + acc[a, i] * dt
@@ -143,7 +143,7 @@ def build_update_pass(ch: L.Choices):
                         hi2 = max(hi2, dh)
                     r2 += d * d
                 if not (r2 == r2):  # a NaN position counts as moved (the watch stops the run)
-                    r2 = prm[L.INF]
+                    r2 = inf
                 dmax = max(dmax, r2)
                 code = 0
                 if not ok:

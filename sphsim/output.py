@@ -75,18 +75,14 @@ class Writer:
     def __init__(self, f: h5py.File, path: Path, fields: list[str], precision: str):
         self.f, self.path, self.fields = f, path, fields
         self.out_dtype = np.dtype(precision)
-        self._handles = None  # the datasets a frame writes, looked up once (h5py lookups are slow)
-
-    def _frame_handles(self):
-        if self._handles is None:
-            f = self.f
-            self._handles = ({name: f[f"particles/{name}"] for name in self.fields},
-                             {name: f[f"frames/{name}"] for name in
-                              ("time", "step", "wall", "offset", "count")},
-                             [{name: f[f"checkpoint/slot{slot}/{name}"]
-                               for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)],
-                             f["checkpoint/current"])
-        return self._handles
+        # the datasets a frame writes, looked up once (h5py lookups are slow); create and
+        # resume make the writer once the file holds them
+        self._parts = {name: f[f"particles/{name}"] for name in fields}
+        self._frames = {name: f[f"frames/{name}"] for name in
+                        ("time", "step", "wall", "offset", "count")}
+        self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
+                        for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)]
+        self._current = f["checkpoint/current"]
 
     # -- opening ------------------------------------------------------------
     @classmethod
@@ -221,7 +217,7 @@ class Writer:
             self._wall0 = _time.perf_counter() - self._resumed_wall
         try:
             n = sim.n
-            parts, fr = self._frame_handles()[:2]
+            parts, fr = self._parts, self._frames
             k = fr["time"].shape[0]
             off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
             for name in self.fields:
@@ -246,11 +242,11 @@ class Writer:
                               "before it are kept and readable") from None
 
     def _checkpoint(self, sim) -> None:
-        _, _, slots, cd = self._frame_handles()
+        cd = self._current
         cur = int(cd[()])
         slot = 1 if cur == 0 else 0
         st = sim.get_state()
-        for name, ds in slots[slot].items():
+        for name, ds in self._slots[slot].items():
             data = st[name]
             ds.resize(data.shape)
             ds[...] = data

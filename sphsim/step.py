@@ -112,7 +112,6 @@ class Stepper:
         self.passes = compiled_passes(ch, phased)
         self.phases = PHASES if phased else FUSED_PHASES
         self.phase_time = dict.fromkeys(self.phases, 0.0)
-        self.grows = 0
 
     # -- phases ------------------------------------------------------------
     def build_grid(self):
@@ -150,7 +149,6 @@ class Stepper:
                 # more entries than the list holds (a compressed state): grow and redo
                 self.nbr = np.zeros((self.capacity, max(int(math.ceil(kmax * 1.1)), kmax + 8)),
                                     np.int32)
-                self.grows += 1
         self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
                                self.nr, self.ng, self.rho, self.prs, self.pk, self.ref)
 
