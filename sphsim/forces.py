@@ -28,42 +28,54 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
-from .grid import min_image, mirror_point, walls_of
+from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point, task_chunk,
+                   walls_of)
 from .jit import jit, pjit
 from .kernels import lap_visc
 
 
 @jit
-def grad_over_r(r, prm, kind):
-    """|grad W| / r of the pressure-gradient kernel (the formulas of kernels.g_*):
-    kind 0 spiky, 1 the paper's eq. 15, 2 the gradient of poly6, 3 of paper16, 4 of
-    Wendland C2 (kernel.gradient = "density"); without a division where the kernel
-    allows (Wendland C2 20 C (1 - q)^3 / h^2, poly6 6 C (h^2 - r^2)^2). Every
-    number comes from prm, in the solver's precision (a Python literal would make
-    a float32 pass compute in float64)."""
-    if kind == 4:
-        q = min(r * prm[L.IH], prm[L.ONE])
-        d = prm[L.ONE] - q
-        return prm[L.GW4] * d * d * d
-    if kind == 2:
-        d = max(prm[L.H2] - r * r, prm[L.ZERO])
-        return prm[L.GP6] * d * d
-    if kind == 3:
-        r2 = r * r
-        d = prm[L.H16] - r2 ** prm[L.P08]
-        return prm[L.G64] * r2 ** prm[L.P03] * d * d * d / r
-    d = prm[L.H] - r
-    if kind == 1:
-        return prm[L.CG] * d * d * d / r
-    return prm[L.CG] * d * d / r
+def grad_constants(prm):
+    """The numbers grad_over_r needs, read from prm once per particle: a loop that also
+    stores (the half-pair pass writes to its neighbours) would otherwise reload them
+    for every neighbour, since LLVM cannot tell the arrays apart."""
+    return (prm[L.IH], prm[L.ONE], prm[L.GW4], prm[L.H2], prm[L.ZERO], prm[L.GP6],
+            prm[L.H16], prm[L.P08], prm[L.G64], prm[L.P03], prm[L.H], prm[L.CG])
 
 
 @jit
-def force_segment(i, a, b, GHOSTS, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, wx, wy, wz,
-                  nbr, pk, prm, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
-                  GRADK, MORRISK):
-    """The acceleration of particle i from the entries nbr[i, a:b]; mirror code only in
-    the ghost segment (GHOSTS; like the other choices, a constant at each call site)."""
+def grad_over_r(r, kc, kind):
+    """|grad W| / r of the pressure-gradient kernel (the formulas of kernels.g_*):
+    kind 0 spiky, 1 the paper's eq. 15, 2 the gradient of poly6, 3 of paper16, 4 of
+    Wendland C2 (kernel.gradient = "density"); without a division where the kernel
+    allows (Wendland C2 20 C (1 - q)^3 / h^2, poly6 6 C (h^2 - r^2)^2). kc:
+    grad_constants, in the solver's precision (a Python literal would make a float32
+    pass compute in float64)."""
+    if kind == 4:
+        q = min(r * kc[0], kc[1])
+        d = kc[1] - q
+        return kc[2] * d * d * d
+    if kind == 2:
+        d = max(kc[3] - r * r, kc[4])
+        return kc[5] * d * d
+    if kind == 3:
+        r2 = r * r
+        d = kc[6] - r2 ** kc[7]
+        return kc[8] * r2 ** kc[9] * d * d * d / r
+    d = kc[10] - r
+    if kind == 1:
+        return kc[11] * d * d * d / r
+    return kc[11] * d * d / r
+
+
+@jit
+def force_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, wx,
+                  wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
+                  MUELLER, MORRIS, GRADK, MORRISK):
+    """The acceleration of particle i from the entries nbr[i, a:b]; with SCATTER each
+    pair's term is also subtracted from acc[:, j] (every term is antisymmetric in i, j,
+    so a pair is computed once). Mirror code only in the ghost segment (GHOSTS; like the
+    other choices, a constant at each call site)."""
     z = prm[L.ZERO]
     h = prm[L.H]
     m = prm[L.MASS]
@@ -72,6 +84,9 @@ def force_segment(i, a, b, GHOSTS, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, w
     eta2 = prm[L.ETA2]
     tiny = prm[L.TINY]
     tiny2 = prm[L.TINY2]
+    cl = prm[L.CL]
+    one = prm[L.ONE]
+    kc = grad_constants(prm)
     SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (grid.pack_row)
     ax = z
     ay = z
@@ -103,23 +118,33 @@ def force_segment(i, a, b, GHOSTS, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, w
             dy = z
             dz = z
             r = abs(dx)
+        tx = z
+        ty = z
+        tz = z
         if PRESSURE:
-            f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, prm, GRADK)
-            ax += f * dx
-            ay += f * dy
-            az += f * dz
+            f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, kc, GRADK)
+            tx += f * dx
+            ty += f * dy
+            tz += f * dz
         if MUELLER:
-            f = eps * m * inv * lap_visc(r, h, prm[L.CL])
-            ax += f * (vxj - vxi)
-            ay += f * (vyj - vyi)
-            az += f * (vzj - vzi)
+            f = eps * m * inv * lap_visc(r, h, cl)
+            tx += f * (vxj - vxi)
+            ty += f * (vyj - vyi)
+            tz += f * (vzj - vzi)
         if MORRIS:
-            one = prm[L.ONE]
             rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (one / rinvi + one / pk[j, SRINV])
-            f = m * nu * rsum * inv * grad_over_r(r, prm, MORRISK) * (r * r) / (r * r + eta2)
-            ax -= f * (vxi - vxj)
-            ay -= f * (vyi - vyj)
-            az -= f * (vzi - vzj)
+            f = m * nu * rsum * inv * grad_over_r(r, kc, MORRISK) * (r * r) / (r * r + eta2)
+            tx -= f * (vxi - vxj)
+            ty -= f * (vyi - vyj)
+            tz -= f * (vzi - vzj)
+        ax += tx
+        ay += ty
+        az += tz
+        if SCATTER:
+            acc[0, j] -= tx
+            acc[1, j] -= ty
+            if DIM == 3:
+                acc[2, j] -= tz
     return ax, ay, az
 
 
@@ -128,7 +153,12 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     """A pass over the neighbour list computing the pressure and/or viscosity
     acceleration; writes (or adds to, if accumulate) acc. With `external` it
     also adds gravity and returns (max |a|^2, max |v|^2) (the production step
-    fuses everything into this one pass); otherwise it returns zeros."""
+    fuses everything into this one pass); otherwise it returns zeros.
+
+    Without periodic axes (layout.half_pairs) each pair of real particles is computed
+    once, by the lower index, and written to both (grid.chunk_plan); with periodic axes
+    every particle sums over all its neighbours (the wrap-around pairs would make the
+    chunks as long as the domain). Wall ghosts are always summed by their particle."""
     EXTERNAL = external
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
@@ -137,62 +167,97 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     PRESSURE = pressure
     MUELLER = viscosity and ch.visc == L.VISC_MUELLER
     MORRIS = viscosity and ch.visc == L.VISC_MORRIS
+    HALF = L.half_pairs(ch)
     # 0 spiky, 1 spiky_paper, 2/3/4 the gradient of the density kernel (poly6/paper16/wendland)
     GRADK = ch.gradient_kernel if ch.gradient_kernel < 2 else 2 + ch.density_kernel
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
     SRINV = 2 * DIM + 1  # the 1 / rho slot of pk (grid.pack_row)
+    NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
 
     @pjit
-    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, nr, ng, prm, acc, ref):
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, nu, nn, nr, ng, prm, acc, ref, plan, tmax):
         """pk: the packed particle rows (grid.pack_row), one cache line per neighbour. The
-        real neighbours are nbr[i, 1:nn[i]], the wall ghosts nbr[i, nr[i]:nr[i] + ng[i]]
-        (grid.build_list_density_pass)."""
+        upper real neighbours closer than h are nbr[i, nu[i]:nn[i]], the wall ghosts
+        nbr[i, nr[i]:nr[i] + ng[i]] (layout.py, grid.build_list_density_pass); plan:
+        grid.chunk_plan's."""
         z = prm[L.ZERO]
-        amax = z
-        vmax = z
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
-        for i in prange(n):
-            xi = pos[0, i]
-            yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else z
-            vxi = vel[0, i]
-            vyi = vel[1, i]
-            vzi = vel[2, i] if DIM == 3 else z
-            # entry 0 is i itself
-            ax, ay, az = force_segment(i, 1, nn[i], False, xi, yi, zi, vxi, vyi, vzi, rho[i],
-                                       pk[i, SRINV], prs[i], z, z, z, nbr, pk, prm, lx, ly, lz,
-                                       DIM, P0, P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
-                                       GRADK, MORRISK)
-            if MIRROR and ng[i] > 0:
-                # the walls chosen at the list build, as the density passes
-                wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM, P0, P1,
-                                      P2)
-                gx, gy, gz = force_segment(i, nr[i], nr[i] + ng[i], True, xi, yi, zi, vxi, vyi,
-                                           vzi, rho[i], pk[i, SRINV], prs[i], wx, wy, wz, nbr,
-                                           pk, prm, lx, ly, lz, DIM, P0, P1, P2, NOSLIP,
-                                           PRESSURE, MUELLER, MORRIS, GRADK, MORRISK)
-                ax += gx
-                ay += gy
-                az += gz
-            if EXTERNAL:
-                ax += prm[L.G]
-                ay += prm[L.G + 1]
-                if DIM == 3:
-                    az += prm[L.G + 2]
-                amax = max(amax, ax * ax + ay * ay + az * az)
-                vmax = max(vmax, vxi * vxi + vyi * vyi + vzi * vzi)
-            if accumulate:
-                acc[0, i] += ax
-                acc[1, i] += ay
-                if DIM == 3:
-                    acc[2, i] += az
-            else:
-                acc[0, i] = ax
-                acc[1, i] = ay
-                if DIM == 3:
-                    acc[2, i] = az
+        size, nchunk = plan[0], plan[1]
+        for colour in range(NC):
+            for t in prange(chunk_tasks(nchunk, colour, NC)):
+                c = task_chunk(t, colour, NC)
+                if 0 <= c < nchunk:
+                    if HALF and not accumulate and colour == 0:
+                        # zero the chunks this one writes to (c .. c + NC - 1): no chunk of
+                        # colour 0 writes there, and the other colours come later
+                        for i in range(c * size, min(n, (c + NC) * size)):
+                            acc[0, i] = z
+                            acc[1, i] = z
+                            if DIM == 3:
+                                acc[2, i] = z
+                    for i in range(c * size, min(n, (c + 1) * size)):
+                        xi = pos[0, i]
+                        yi = pos[1, i]
+                        zi = pos[2, i] if DIM == 3 else z
+                        vxi = vel[0, i]
+                        vyi = vel[1, i]
+                        vzi = vel[2, i] if DIM == 3 else z
+                        ax, ay, az = force_segment(i, nu[i], nn[i], False, HALF, xi, yi, zi, vxi,
+                                                   vyi, vzi, rho[i], pk[i, SRINV], prs[i], z, z,
+                                                   z, nbr, pk, prm, acc, lx, ly, lz, DIM, P0,
+                                                   P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
+                                                   GRADK, MORRISK)
+                        if MIRROR and ng[i] > 0:
+                            # the walls chosen at the list build, as the density passes
+                            wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm,
+                                                  DIM, P0, P1, P2)
+                            gx, gy, gz = force_segment(i, nr[i], nr[i] + ng[i], True, False, xi,
+                                                       yi, zi, vxi, vyi, vzi, rho[i],
+                                                       pk[i, SRINV], prs[i], wx, wy, wz, nbr,
+                                                       pk, prm, acc, lx, ly, lz, DIM, P0, P1,
+                                                       P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
+                                                       GRADK, MORRISK)
+                            ax += gx
+                            ay += gy
+                            az += gz
+                        if accumulate or HALF:
+                            acc[0, i] += ax
+                            acc[1, i] += ay
+                            if DIM == 3:
+                                acc[2, i] += az
+                        else:
+                            acc[0, i] = ax
+                            acc[1, i] = ay
+                            if DIM == 3:
+                                acc[2, i] = az
+                if EXTERNAL and colour == NC - 1:  # the chunks now complete (grid.chunk_tasks)
+                    a, b = finished_range(t, NC, size, nchunk, n)
+                    tam = z
+                    tvm = z
+                    for i in range(a, b):
+                        ax = acc[0, i] + prm[L.G]
+                        ay = acc[1, i] + prm[L.G + 1]
+                        acc[0, i] = ax
+                        acc[1, i] = ay
+                        a2 = ax * ax + ay * ay
+                        v2 = vel[0, i] * vel[0, i] + vel[1, i] * vel[1, i]
+                        if DIM == 3:
+                            az = acc[2, i] + prm[L.G + 2]
+                            acc[2, i] = az
+                            a2 += az * az
+                            v2 += vel[2, i] * vel[2, i]
+                        tam = max(tam, a2)
+                        tvm = max(tvm, v2)
+                    tmax[t, 0] = tam
+                    tmax[t, 1] = tvm
+        amax = z
+        vmax = z
+        if EXTERNAL:  # the tasks' maxima (exact, in any order)
+            for t in range(chunk_tasks(nchunk, NC - 1, NC)):
+                amax = max(amax, tmax[t, 0])
+                vmax = max(vmax, tmax[t, 1])
         return amax, vmax
 
     return force_pass

@@ -121,23 +121,23 @@ def cell_coord(x, o, inv, n):
 
 
 @jit
-def kern(r2, prm, paper16):
-    """W(r) / C, the density kernel without its constant; zero for r >= h.
-    (Choices are plain arguments: a constant at every call site, so LLVM folds
-    them, and no jitted function is captured in a closure, which would defeat
-    numba's disk cache.)"""
+def kern(r2, kc, paper16):
+    """W(r) / C, the density kernel without its constant; zero for r >= h. kc: (h^2,
+    1 / h^2, 1, 4, h^1.6, 0.8, 0) in the solver's precision. (Choices are plain
+    arguments: a constant at every call site, so LLVM folds them, and no jitted
+    function is captured in a closure, which would defeat numba's disk cache.)"""
     if paper16 == 2:  # Wendland C2 (density_kernel index 2), branch-free: q = 1 beyond h
-        q = np.sqrt(min(r2, prm[L.H2]) * prm[L.IH2])
-        d = prm[L.ONE] - q
+        q = np.sqrt(min(r2, kc[0]) * kc[1])
+        d = kc[2] - q
         d2 = d * d
-        return d2 * d2 * (prm[L.ONE] + prm[L.FOUR] * q)
+        return d2 * d2 * (kc[2] + kc[3] * q)
     if paper16 == 1:
-        if r2 < prm[L.H2]:
-            d = prm[L.H16] - r2 ** prm[L.P08]
+        if r2 < kc[0]:
+            d = kc[4] - r2 ** kc[5]
             d2 = d * d
             return d2 * d2
-        return prm[L.ZERO]
-    d = max(prm[L.H2] - r2, prm[L.ZERO])  # branch-free: most candidates fall outside h
+        return kc[6]
+    d = max(kc[0] - r2, kc[6])  # branch-free: most candidates fall outside h
     return d * d * d
 
 
@@ -352,15 +352,19 @@ def build_search_pass(ch: L.Choices):
     MIRROR = ch.mirror
     JBITS = L.JBITS
 
+    HALF = L.half_pairs(ch)
+
     @pjit
-    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, ref):
-        """Returns the longest list (one at or above nbr.shape[1] means overflow); nr[i]:
-        where the ghost entries start in row i."""
+    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, nu, ref):
+        """Returns (the longest list: one at or above nbr.shape[1] means overflow, the
+        largest j - i over the upper entries); nu[i]: where the upper entries start in
+        row i, nr[i]: where the ghost entries start (layout.py)."""
         kcap = nbr.shape[1]
         kl = kcap - 1
         hc = prm[L.HC]
         hc2 = prm[L.HC2]
         kmax = 0
+        wmax = 0
         for i in prange(n):
             xi = pos[0, i]
             yi = pos[1, i]
@@ -370,13 +374,31 @@ def build_search_pass(ch: L.Choices):
             if DIM == 3:
                 ref[2, i] = zi
             k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2)
-            nr[i] = min(k, kcap)
-            # i itself to slot 0 (the density includes it; the force pass starts after it)
-            for t in range(nr[i]):
-                if nbr[i, t] == i:
-                    nbr[i, t] = nbr[i, 0]
-                    nbr[i, 0] = i
-                    break
+            nr[i] = kr = min(k, kcap)
+            if HALF:
+                # without periodic axes the cells are visited in the order of their
+                # index, so the row is ascending: the lower entries (j <= i, ending with
+                # i itself) are a prefix; find where the upper ones (j > i) start
+                a = 0
+                b = kr
+                while a < b:
+                    mid = (a + b) >> 1
+                    if nbr[i, mid] <= i:
+                        a = mid + 1
+                    else:
+                        b = mid
+                nu[i] = a
+                if kr > a:
+                    wmax = max(wmax, nbr[i, kr - 1] - i)
+            else:
+                # i itself to slot 0, the only lower entry (the wrap-around rows are not
+                # ascending: each particle sums over all its neighbours)
+                for t in range(kr):
+                    if nbr[i, t] == i:
+                        nbr[i, t] = nbr[i, 0]
+                        nbr[i, 0] = i
+                        break
+                nu[i] = 1
             if MIRROR:
                 # the nearer wall on each non-periodic axis (the rule every pass uses),
                 # mirrored across if within the cutoff
@@ -397,7 +419,7 @@ def build_search_pass(ch: L.Choices):
                     S = (S - 1) & mask
             nl[i] = min(k, kcap)
             kmax = max(kmax, k)
-        return kmax
+        return kmax, wmax
 
     return search_pass
 
@@ -415,38 +437,121 @@ def mirror_point(xj, yj, zj, S, wx, wy, wz, DIM):
 
 
 @jit
-def density_segment(i, a, b, GHOSTS, xi, yi, zi, wx, wy, wz, pos, nbr, prm, lx, ly, lz,
-                    DIM, P0, P1, P2, KERNEL):
-    """The kernel sum over nbr[i, a:b] at (xi, yi, zi), partitioned in place (the
-    entries within h first, branch-free: swap entry k with slot c, advance c if
-    inside h); returns (sum, how many are within h). Mirror code only in the ghost
-    segment (GHOSTS, a constant at each call site, like the other choices)."""
+def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho, lx,
+                    ly, lz, DIM, P0, P1, P2, KERNEL):
+    """The kernel sum over nbr[i, a:b] at (xi, yi, zi), the segment reordered in place
+    with its entries within h first (branch-free: swap entry k with slot c, advance c
+    if inside h); returns (sum, how many are within h). With SCATTER each term is also
+    added to rho[j] (the kernel is symmetric: a pair is computed once). Mirror code
+    only in the ghost segment (GHOSTS; like the other choices, a constant at each call
+    site)."""
     h2 = prm[L.H2]
     acc = prm[L.ZERO]
-    c = a
-    for k in range(a, b):
-        e = nbr[i, k]
-        j = e & L.JMASK
+    kc = (prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR], prm[L.H16], prm[L.P08], prm[L.ZERO])
+    # unsigned indices (no wraparound test per load, as in scan_point); the constants
+    # read once (the stores would make LLVM reload them per entry)
+    iu = np.uint64(i)
+    c = np.uint64(a)
+    for k in range(np.uint64(a), np.uint64(b)):
+        e = nbr[iu, k]
+        j = np.uint32(e & L.JMASK)
         xj = pos[0, j]
         yj = pos[1, j]
-        zj = pos[2, j] if DIM == 3 else prm[L.ZERO]
+        zj = pos[2, j] if DIM == 3 else kc[6]
         if GHOSTS:
             xj, yj, zj = mirror_point(xj, yj, zj, e >> L.JBITS, wx, wy, wz, DIM)
         dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
-        acc += kern(r2, prm, KERNEL)
-        f = nbr[i, c]
-        nbr[i, c] = e
-        nbr[i, k] = f
-        c += r2 < h2
-    return acc, c - a
+        w = kern(r2, kc, KERNEL)
+        acc += w
+        if SCATTER:
+            rho[j] += w
+        f = nbr[iu, c]
+        nbr[iu, c] = e
+        nbr[iu, k] = f
+        c += np.uint64(r2 < h2)
+    return acc, np.int64(c - np.uint64(a))
+
+
+@jit
+def lower_partners(nbr, nu, nn, n, i, out):
+    """With half pairs: the particles j < i that list i among their upper entries
+    closer than h (i's lower neighbours, which the passes do not read from i's row),
+    into out; returns how many, or, with i < 0, counts every particle's into out[:n]
+    instead. Serial, for diagnostics and tests."""
+    if i < 0:
+        for k in range(n):
+            out[k] = 0
+    m = 0
+    for j in range(n if i < 0 else i):
+        for k in range(nu[j], nn[j]):
+            e = nbr[j, k]
+            if i < 0:
+                out[e] += 1
+            elif e == i:
+                out[m] = j
+                m += 1
+    return m
+
+
+NCOLOUR = 4  # colours of the half-pair passes' chunks (chunk_plan)
+MAX_CHUNKS = 4096
+
+
+def chunk_plan(n: int, reach: int, plan: np.ndarray) -> None:
+    """plan = [S, K]: the chunks of the half-pair passes (density, forces), particles
+    [c S, (c + 1) S) for c < K. A pair is computed by its lower index i and written to
+    both; its upper j is at most `reach` (the search's largest j - i) past i, so with
+    S >= reach / (NCOLOUR - 1) a chunk writes only to itself and the NCOLOUR - 1
+    chunks after it, and the chunks of one colour (c mod NCOLOUR) never write to the
+    same particle: they run in parallel, the colours one after another. K is rounded
+    down to a multiple of 2 NCOLOUR where it can be (an even number of chunks per
+    colour: two threads share each colour evenly). The plan depends on the particles
+    and their order, never on the thread count, so neither do the sums."""
+    n = int(n)
+    smin = max(1, -(-int(reach) // (NCOLOUR - 1)), -(-n // MAX_CHUNKS))
+    k = max(1, n // smin)  # the most chunks of at least smin particles
+    if k >= 2 * NCOLOUR:
+        k -= k % (2 * NCOLOUR)
+    plan[0] = s = max(smin, -(-n // k))
+    plan[1] = -(-n // s)
+
+
+@jit
+def chunk_tasks(nchunk, colour, NC):
+    """How many parallel tasks the pass of this colour has. Colour k < NC - 1: its
+    chunks k, k + NC, ... The last colour: task t runs chunk t NC - 1 (when it exists)
+    and then finishes chunks t NC - 1 .. t NC + NC - 2 (finished_range): every pair
+    that adds to them has then been computed (a chunk is added to only by the NC - 1
+    chunks before it, and of those and itself only chunk t NC - 1 has the last
+    colour), and no other task of this pass writes there."""
+    if colour == NC - 1:
+        return (nchunk + NC) // NC
+    return (nchunk - colour + NC - 1) // NC
+
+
+@jit
+def task_chunk(t, colour, NC):
+    """The chunk task t of this colour's pass runs (chunk_tasks; -1: none)."""
+    return t * NC - 1 if colour == NC - 1 else colour + t * NC
+
+
+@jit
+def finished_range(t, NC, size, nchunk, n):
+    """The particles the last colour's task t finishes (chunk_tasks)."""
+    a = max(t * NC - 1, 0) * size
+    b = min(min(t * NC + NC - 1, nchunk) * size, n)
+    return a, max(a, b)
 
 
 def build_list_density_pass(ch: L.Choices, with_eos: bool):
     """The density between list builds: the same sum over the kept list (entries
-    beyond h add exactly zero), reordering each of the row's two segments (real
-    particles, wall ghosts) in place so that the entries now closer than h come
-    first (nn[i] and ng[i] of them) for the force pass. With `with_eos` the
-    pressure is computed in the same pass."""
+    beyond h add exactly zero), reordering the upper real and the ghost segments of
+    each row (layout.py) in place so that the entries now closer than h come first
+    (up to nn[i] and nr[i] + ng[i]) for the force pass. Without periodic axes
+    (layout.half_pairs) each pair is computed once, by its lower index, and added to
+    both (chunk_plan), so the lower segments are not read; with periodic axes the
+    lower segment is i alone. With `with_eos` the pressure is computed in the same
+    pass."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -454,39 +559,62 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     EOS = with_eos
     TAIT = ch.eos == L.EOS_TAIT
     CLAMP = ch.clamp
+    HALF = L.half_pairs(ch)
+    NC = NCOLOUR if HALF else 1
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nl, nr, ng, rho, prs, pk, ref):
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nu, nr, ng, nl, rho, prs, pk, ref, plan):
         """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
-        the pressure slot is left for forces.pack_pressure)."""
+        the pressure slot is left for forces.pack_pressure). plan: chunk_plan's."""
+        z = prm[L.ZERO]
         mc = prm[L.MASS] * prm[L.CW]
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
-        for i in prange(n):
-            xi = pos[0, i]
-            yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
-            z = prm[L.ZERO]
-            acc, c = density_segment(i, 0, nr[i], False, xi, yi, zi, z, z, z, pos, nbr,
-                                     prm, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
-            nn[i] = c
-            if MIRROR:
-                c = 0
-                if nl[i] > nr[i]:  # most particles are far from the walls: no ghosts
-                    wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm, DIM,
-                                          P0, P1, P2)
-                    ga, c = density_segment(i, nr[i], nl[i], True, xi, yi, zi, wx, wy, wz,
-                                            pos, nbr, prm, lx, ly, lz, DIM, P0, P1, P2,
-                                            PAPER16)
-                    acc += ga
-                ng[i] = c
-            r = mc * acc
-            rho[i] = r
-            p = prm[L.ZERO]
-            if EOS:
-                p = pressure(r, prm, TAIT, CLAMP)
-                prs[i] = p
-            pack_row(pk, i, xi, yi, zi, vel, p, prm[L.ONE] / r, r, DIM)
+        kc = (prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR], prm[L.H16], prm[L.P08], z)
+        w0 = kern(z, kc, PAPER16)  # i itself
+        size, nchunk = plan[0], plan[1]
+        for colour in range(NC):
+            for t in prange(chunk_tasks(nchunk, colour, NC)):
+                c = task_chunk(t, colour, NC)
+                if 0 <= c < nchunk:
+                    if HALF and colour == 0:
+                        # zero the chunks this one adds to (c .. c + NC - 1): no chunk of
+                        # colour 0 adds there, and the other colours come later
+                        for i in range(c * size, min(n, (c + NC) * size)):
+                            rho[i] = z
+                    for i in range(c * size, min(n, (c + 1) * size)):
+                        xi = pos[0, i]
+                        yi = pos[1, i]
+                        zi = pos[2, i] if DIM == 3 else z
+                        acc, m = density_segment(i, nu[i], nr[i], False, HALF, xi, yi, zi, z,
+                                                 z, z, pos, nbr, prm, rho, lx, ly, lz, DIM, P0,
+                                                 P1, P2, PAPER16)
+                        nn[i] = nu[i] + m
+                        if MIRROR:
+                            m = 0
+                            if nl[i] > nr[i]:  # most particles are far from the walls
+                                wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i],
+                                                      prm, DIM, P0, P1, P2)
+                                ga, m = density_segment(i, nr[i], nl[i], True, False, xi, yi,
+                                                        zi, wx, wy, wz, pos, nbr, prm, rho, lx,
+                                                        ly, lz, DIM, P0, P1, P2, PAPER16)
+                                acc += ga
+                            ng[i] = m
+                        if HALF:
+                            rho[i] += acc + w0
+                        else:
+                            rho[i] = acc + w0
+                if colour == NC - 1:  # the chunks whose sums are now complete (chunk_tasks)
+                    a, b = finished_range(t, NC, size, nchunk, n)
+                    for i in range(a, b):
+                        r = mc * rho[i]
+                        rho[i] = r
+                        p = z
+                        if EOS:
+                            p = pressure(r, prm, TAIT, CLAMP)
+                            prs[i] = p
+                        pack_row(pk, i, pos[0, i], pos[1, i], pos[2, i] if DIM == 3 else z,
+                                 vel, p, prm[L.ONE] / r, r, DIM)
 
     return list_density_pass

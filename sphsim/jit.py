@@ -6,8 +6,9 @@ compiled and the same kernel loaded from the disk cache round differently (the
 force pass, in the last bits), so a run and its --resume in another process
 were not bit for bit the same (tests/test_cli_run.py, cold cache). Results do
 not depend on the thread count: every parallel loop writes only its own
-particle, and the only parallel reductions are max and integer sums, which are
-exact.
+particle, or (the passes that compute each pair once, grid.chunk_plan) its own
+range of particles in an order fixed by the particles alone, and the only
+parallel reductions are max and integer sums, which are exact.
 """
 
 import hashlib

@@ -11,13 +11,18 @@ share compiled (and cached) code.
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
 Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
-(1 + kernel.skin) h at the last build: first the real particles (S = 0,
-nbr[i, :nr[i]]), then the wall ghosts (nbr[i, nr[i]:nl[i]]), so the loops over
-real neighbours carry no mirror code. Each segment holds its entries closer than
-h first (nbr[i, :nn[i]] and nbr[i, nr[i]:nr[i] + ng[i]]), so the force pass reads
-only those; entry 0 is i itself (it counts in the density, the force pass starts
-after it). The nearest wall on an axis is the nearer of the two (the same rule in
-every pass), mirrored across when within the cutoff.
+(1 + kernel.skin) h at the last build, in three segments: the lower real particles
+(S = 0 and j <= i, ascending, ending with i itself; with periodic axes i alone),
+nbr[i, :nu[i]]; the upper ones (j > i; with periodic axes every j other than i),
+nbr[i, nu[i]:nr[i]]; then the wall ghosts, nbr[i, nr[i]:nl[i]], so the loops over
+real neighbours carry no mirror code. The upper and ghost segments hold their
+entries closer than h first (up to nn[i] and nr[i] + ng[i]). The passes read only
+those two segments: without periodic axes (half_pairs) the density and the force
+pass compute each pair of real particles once, by the lower index, for both (the
+search writes the lower entries too: skipping them would cost a test per
+candidate). The
+nearest wall on an axis is the nearer of the two (the same rule in every pass),
+mirrored across when within the cutoff.
 """
 
 from __future__ import annotations
@@ -62,6 +67,13 @@ class Choices(NamedTuple):
     noslip: bool
     periodic: tuple  # 3 bools (padded)
     obstacles: bool
+
+
+def half_pairs(ch: "Choices") -> bool:
+    """Whether the density and force passes compute each pair once (grid.chunk_plan):
+    not with periodic axes, whose wrap-around pairs join the two ends of the particle
+    order (the chunks would be as long as the domain)."""
+    return not any(ch.periodic[:ch.dim])
 
 
 def choices_from_scene(sc: Scene) -> Choices:

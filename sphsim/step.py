@@ -86,12 +86,16 @@ class Stepper:
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        # row i of nbr (layout.py): real particles nbr[i, :nr[i]], those closer than h
-        # first (nn[i]); then wall ghosts nbr[i, nr[i]:nl[i]], those closer than h first (ng[i])
+        # row i of nbr (layout.py): lower real particles nbr[i, :nu[i]], upper ones
+        # nbr[i, nu[i]:nr[i]] (those closer than h up to nn[i]), then wall ghosts
+        # nbr[i, nr[i]:nl[i]] (closer than h: ng[i] of them)
         self.nn = np.zeros(cap, np.int32)
+        self.nu = np.zeros(cap, np.int32)
         self.nl = np.zeros(cap, np.int32)
         self.nr = np.zeros(cap, np.int32)
         self.ng = np.zeros(cap, np.int32)
+        self.plan = np.zeros(2, np.int64)  # the half-pair passes' chunks (grid.chunk_plan)
+        self.tmax = np.zeros((grid.MAX_CHUNKS + 1, 2), dt)  # the force pass's per-task maxima
         self.ref = np.zeros((dim, cap), dt)  # positions at the last list build
         self.stale = True  # the list must be rebuilt before the next density
         self.builds = 0  # list builds so far
@@ -142,23 +146,25 @@ class Stepper:
             self.builds += 1
             self.stale = False
             while True:
-                kmax = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm, self.nbr,
-                              self.nl, self.nr, self.ref)
+                kmax, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
+                                     self.nbr, self.nl, self.nr, self.nu, self.ref)
                 if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
+                    grid.chunk_plan(self.n, reach, self.plan)
                     break
                 # more entries than the list holds (a compressed state): grow and redo
                 self.nbr = np.zeros((self.capacity, max(int(math.ceil(kmax * 1.1)), kmax + 8)),
                                     np.int32)
-        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nl,
-                               self.nr, self.ng, self.rho, self.prs, self.pk, self.ref)
+        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nu,
+                               self.nr, self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
+                               self.plan)
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                     self.nbr, self.nn, self.nr, self.ng, self.prm, self.acc,
-                                     self.ref)
+                                     self.nbr, self.nu, self.nn, self.nr, self.ng, self.prm,
+                                     self.acc, self.ref, self.plan, self.tmax)
 
     def update(self, dt) -> int:
         """Advance by dt; mark the list stale once it may miss a pair. Returns the number
@@ -184,14 +190,27 @@ class Stepper:
         return nbad
 
     def neighbours(self, i: int) -> np.ndarray:
-        """Row i's entries closer than h at the last density (i itself first)."""
+        """Particle i's entries closer than h at the last density: i itself, its lower
+        neighbours (with half pairs, the particles that list i; layout.py), and the first
+        entries of its upper and ghost segments."""
         r = self.nbr[i]
-        return np.concatenate([r[: self.nn[i]], r[self.nr[i]: self.nr[i] + self.ng[i]]])
+        lower = np.array([i], np.int32)
+        if L.half_pairs(self.ch):
+            out = np.zeros(max(self.nbr.shape[1], 1) + 8, np.int32)
+            m = grid.lower_partners(self.nbr, self.nu, self.nn, self.n, i, out)
+            lower = np.concatenate([out[:m], lower])
+        return np.concatenate([lower, r[self.nu[i]: self.nn[i]],
+                               r[self.nr[i]: self.nr[i] + self.ng[i]]])
 
     def neighbour_counts(self) -> np.ndarray:
         """Per particle, the entries closer than h (the particle itself included)."""
         n = self.n
-        return self.nn[:n] + (self.ng[:n] if self.ch.mirror else 0)
+        counts = 1 + self.nn[:n] - self.nu[:n] + (self.ng[:n] if self.ch.mirror else 0)
+        if L.half_pairs(self.ch):
+            lower = np.zeros(max(n, 1), np.int64)
+            grid.lower_partners(self.nbr, self.nu, self.nn, n, -1, lower)
+            counts = counts + lower[:n]
+        return counts
 
     def neighbour_pass(self):
         """Grid, density and pressure only (the start-up summary and frame 0)."""
@@ -241,12 +260,13 @@ class Stepper:
         t3 = clock()
         forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
         self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.nn, self.nr, self.ng, prm, self.acc, self.ref)
+                                      self.nbr, self.nu, self.nn, self.nr, self.ng, prm, self.acc,
+                                      self.ref, self.plan, self.tmax)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn, self.nr,
-                 self.ng, prm, self.acc, self.ref)
+            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nu, self.nn,
+                 self.nr, self.ng, prm, self.acc, self.ref, self.plan, self.tmax)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))
@@ -277,6 +297,6 @@ class Stepper:
         return k
 
     def bytes_allocated(self) -> int:
-        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng,
+        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nu, self.nl, self.nr, self.ng,
                   self.ref, self.nbr, self.cstart]
         return int(sum(a.nbytes for a in arrays))

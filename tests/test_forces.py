@@ -274,3 +274,67 @@ def test_an_isolated_particle_feels_nothing():
     assert s.prs[0] > 0 and np.all(s.acc[:, 0] == 0.0)  # pressure, but no neighbour to push
     w0 = float(kernel_w(sim.scene["kernel.density"], 3, sim.h, 0.0))  # its own W(0)
     assert s.rho[0] == pytest.approx(sim.scene["fluid.mass"] * w0, rel=1e-14)
+
+
+# -- half pairs: each pair computed once, over many chunks of several colours -------------------
+
+def test_half_pairs_over_many_chunks_equal_brute_force_and_do_not_depend_on_threads():
+    import numba
+
+    from sphsim import grid
+
+    t = floating_scene(3, viscosity={"model": "morris", "nu": 0.02}, n_side=12)
+    sim = make_sim(t)
+    amax2, _ = forces_now(sim)
+    s, n = sim.stepper, sim.n
+    size, chunks = int(s.plan[0]), int(s.plan[1])
+    # enough chunks that every colour runs several, and pairs cross chunk borders
+    assert chunks >= 2 * grid.NCOLOUR and size < n
+    rho, p, acc, scale = brute_force(sim)
+    np.testing.assert_allclose(s.rho[:n], rho, rtol=TOL["float64"])
+    got = s.acc[:, :n].T.astype(np.float64)
+    assert np.all(np.abs(got - acc).max(axis=1) <= TOL["float64"] * 10 * scale)
+    assert amax2 == pytest.approx(np.max(np.sum(got**2, axis=1)), rel=1e-12)
+    one = (s.rho[:n].copy(), s.acc[:, :n].copy())
+    threads = numba.get_num_threads()
+    numba.set_num_threads(2)
+    try:
+        sim2 = make_sim(t)
+        forces_now(sim2)
+    finally:
+        numba.set_num_threads(threads)
+    s2 = sim2.stepper
+    assert np.array_equal(s2.rho[:n], one[0]) and np.array_equal(s2.acc[:, :n], one[1])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 20000), st.integers(0, 30000))
+def test_chunk_plan_keeps_the_chunks_of_a_colour_apart(n, reach):
+    from sphsim import grid
+
+    plan = np.zeros(2, np.int64)
+    grid.chunk_plan(n, reach, plan)
+    size, chunks, nc = int(plan[0]), int(plan[1]), grid.NCOLOUR
+    assert size >= 1 and chunks * size >= n and (chunks - 1) * size < max(n, 1)
+    # a pair's upper particle is at most `reach` past the lower: chunk c writes to
+    # chunks c .. c + nc - 1 only, so chunks of one colour (nc apart) never share one
+    assert (nc - 1) * size >= reach
+    # every chunk runs once, in the pass of its colour; the last colour's tasks finish
+    # every particle once, after all the chunks that add to it have run
+    ran = {}
+    finished = []
+    for colour in range(nc):
+        last = colour == nc - 1
+        for t in range(grid.chunk_tasks.py_func(chunks, colour, nc)):
+            c = grid.task_chunk.py_func(t, colour, nc)
+            if 0 <= c < chunks:
+                assert c % nc == colour and c not in ran
+                ran[c] = colour
+            if last:
+                a, b = grid.finished_range.py_func(t, nc, size, chunks, n)
+                for i in range(a, b):
+                    writers = range(max(i // size - nc + 1, 0), i // size + 1)
+                    assert all(w in ran for w in writers), (i, list(writers))
+                finished.extend(range(a, b))
+    assert sorted(ran) == list(range(chunks))
+    assert finished == list(range(n))
