@@ -69,6 +69,61 @@ def _fields_shape(name: str, dim: int):
     return (0, dim) if name in ("position", "velocity") else (0,)
 
 
+def chunk_rows(n: int) -> int:
+    """Rows per chunk of the particle datasets: a divisor of the particle count n
+    between 8,192 and 65,536 rows where there is one (n itself up to 65,536), so the
+    frames of a run whose count stays fixed fill whole chunks and are written
+    precompressed (deflate_chunk); otherwise 65,536."""
+    n = int(n)
+    if n <= 65536:
+        return max(n, 256)
+    for m in range(2, n // 8192 + 1):
+        if n % m == 0 and n // m <= 65536:
+            return n // m
+    return 65536
+
+
+def _deflate(level: int):
+    """A zlib-format compressor for the HDF5 deflate filter: ISA-L's for levels 1-3
+    (about 10x faster than zlib's level 1 on the velocities, about 5 % larger output),
+    zlib's otherwise or when isal is not installed. Both release the GIL."""
+    if 1 <= level <= 3:
+        try:
+            from isal import isal_zlib
+
+            return lambda data: isal_zlib.compress(data, level)
+        except ImportError:
+            pass
+    import zlib
+
+    return lambda data: zlib.compress(data, level)
+
+
+def deflate_chunks(data: np.ndarray, rows: int, compress) -> list[bytes]:
+    """data's whole chunks of `rows` rows as the shuffle + deflate filters of HDF5
+    store them (shuffle: byte k of every element together, then the deflate stream)."""
+    size = data.dtype.itemsize
+    out = []
+    for a in range(0, data.shape[0], rows):
+        b = np.ascontiguousarray(data[a:a + rows]).view(np.uint8).reshape(-1, size)
+        out.append(compress(np.ascontiguousarray(b.T).tobytes()))
+    return out
+
+
+_POOL = None
+
+
+def _pool():
+    """Threads for the chunk compression (it releases the GIL)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1),
+                                   thread_name_prefix="sphsim-deflate")
+    return _POOL
+
+
 class Writer:
     """Writes one run. Use `create` for a new file or `resume` to continue one."""
 
@@ -83,6 +138,12 @@ class Writer:
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
                         for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)]
         self._current = f["checkpoint/current"]
+        # fields stored with shuffle + gzip get their whole chunks compressed here, in
+        # threads, and written as they are (the same bytes HDF5's filters would store)
+        self._gzip = {}
+        for name, ds in self._parts.items():
+            if ds.compression == "gzip" and ds.shuffle and ds.chunks:
+                self._gzip[name] = _deflate(int(ds.compression_opts))
 
     # -- opening ------------------------------------------------------------
     @classmethod
@@ -98,7 +159,7 @@ class Writer:
         comp = sc["output.compression"]
         ckw = {} if comp == "none" else ({"compression": "gzip", "compression_opts": sc["output.level"]}
                                          if comp == "gzip" else {"compression": "lzf"})
-        chunk_rows = int(min(max(sim.n, 256), 65536))
+        rows = chunk_rows(sim.n)
         attrs = dict(format="sphsim", format_version=FORMAT_VERSION, dim=dim,
                      precision=sc["output.precision"], sim_precision=sc["scene.precision"],
                      particle_radius=sc["fluid.particle_radius"], spacing=sc["fluid.spacing"],
@@ -121,7 +182,7 @@ class Writer:
             shape = _fields_shape(name, dim)
             dt = np.int64 if name == "id" else np.dtype(sc["output.precision"])
             f.create_dataset(f"particles/{name}", shape=shape, maxshape=(None,) + shape[1:], dtype=dt,
-                             chunks=(chunk_rows,) + shape[1:], shuffle=comp != "none", **ckw)
+                             chunks=(rows,) + shape[1:], shuffle=comp != "none", **ckw)
         sdt = sim.dtype
         for slot in (0, 1):
             g = f.create_group(f"checkpoint/slot{slot}")
@@ -220,11 +281,24 @@ class Writer:
             parts, fr = self._parts, self._frames
             k = fr["time"].shape[0]
             off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
+            data = {name: np.ascontiguousarray(sim.field(name), dtype=parts[name].dtype)
+                    for name in self.fields}
+            # whole chunks: compressed in threads, written as they are
+            direct = [name for name, z in self._gzip.items()
+                      if n and off % parts[name].chunks[0] == 0 and n % parts[name].chunks[0] == 0]
+            packed = dict(zip(direct, _pool().map(
+                lambda name: deflate_chunks(data[name], parts[name].chunks[0], self._gzip[name]),
+                direct)))
             for name in self.fields:
                 ds = parts[name]
-                data = sim.field(name)
                 ds.resize((off + n,) + ds.shape[1:])
-                ds[off:off + n] = data.astype(ds.dtype, copy=False)
+                if name in packed:
+                    rows = ds.chunks[0]
+                    tail = (0,) * (ds.ndim - 1)
+                    for c, chunk in enumerate(packed[name]):
+                        ds.id.write_direct_chunk((off + c * rows,) + tail, chunk)
+                else:
+                    ds[off:off + n] = data[name]
                 ds.flush()
             for name, val in (("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
                               ("offset", off), ("count", n), ("time", sim.time)):

@@ -169,8 +169,10 @@ PARAMS: tuple[Param, ...] = (
     P("output", "compression", "str", "-", "gzip", "HDF5 compression filter.",
       choices=("gzip", "lzf", "none")),
     P("output", "level", "int", "-", 1,
-      "gzip level. Particle fields compress little at any level (the dam break: level 4 "
-      "makes a 1.3 % smaller file than 1 and costs 20 % more writer time).", lo=0, hi=9),
+      "gzip level. Particle fields compress little at any level (the dam break: zlib's "
+      "level 4 makes a 1.3 % smaller file than its level 1 and costs 20 % more writer "
+      "time); levels 1-3 use ISA-L's deflate, about 10x faster, for frames that fill whole "
+      "chunks (docs/output-format.md).", lo=0, hi=9),
     # watch
     P("watch", "max_speed", "float", "-", 3.0,
       "Stop when a particle is faster than this many sound speeds.", lo=0.0, lo_open=True),

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import assert_same_frames, read_frames, small_scene, status_of, write_scene
+from conftest import assert_same_frames, read_frames, small_scene, status_of, toml_text, write_scene
 from sphsim import __version__
 from sphsim.particles import block_positions
 from sphsim.reader import open_run
@@ -204,3 +204,78 @@ def test_the_python_api_writes_the_same_file(complete_run, tmp_path):
     sim.run(w)
     w.close("complete", "", sim)
     assert_same_frames(read_frames(tmp_path / "api.h5"), read_frames(ref))
+
+
+# -- whole chunks compressed by sphsim (output.Writer, deflate_chunks) ----------------------------
+
+def _wide_scene():
+    t = small_scene(2)
+    t["domain"]["hi"] = [0.8, 0.4]
+    t["block"] = [{"lo": [0.0, 0.0], "hi": [0.8, 0.16]}]  # 40 x 8 = 320 particles
+    return t
+
+
+def _run_to(path, tables):
+    from sphsim.output import Writer
+
+    sim = Simulation(parse_scene(toml_text(tables), "wide.toml"))
+    w = Writer.create(path, sim)
+    sim.run(w)
+    w.close("complete", "", sim)
+    return read_frames(path)
+
+
+@pytest.mark.parametrize("emitter", [False, True])
+def test_frames_read_back_exactly_whether_or_not_they_fill_whole_chunks(tmp_path, emitter):
+    from sphsim import output
+
+    t = _wide_scene()
+    if emitter:  # the count changes: frames no longer fill whole chunks
+        t["domain"]["hi"] = [0.8, 0.6]
+        t["emitter"] = [{"position": [0.4, 0.4], "direction": [0.0, -1.0], "speed": 1.0,
+                         "radius": 0.03}]
+    got = _run_to(tmp_path / "gz.h5", t)
+    t["output"]["compression"] = "none"
+    assert_same_frames(got, _run_to(tmp_path / "raw.h5", t))
+    counts = [len(fr["id"]) for fr in got]
+    assert len(got) >= 4 and counts[0] == 320
+    assert (len(set(counts)) > 1) == emitter
+    with h5py.File(tmp_path / "gz.h5", "r") as f:
+        for name in ("position", "velocity", "density", "pressure", "id"):
+            ds = f[f"particles/{name}"]
+            assert ds.compression == "gzip" and ds.shuffle and ds.chunks[0] == 320
+            # the first frame fills chunk 0 and was written precompressed: its stored
+            # bytes are sphsim's own
+            mask, stored = ds.id.read_direct_chunk((0,) * ds.ndim)
+            mine = output.deflate_chunks(ds[:320], 320, output._deflate(int(ds.compression_opts)))
+            assert mask == 0 and stored == mine[0], name
+
+
+def test_without_isal_the_chunks_are_zlib_streams(tmp_path, monkeypatch):
+    import sys
+    import zlib
+
+    from sphsim import output
+
+    monkeypatch.setitem(sys.modules, "isal", None)  # import isal fails
+    z = output._deflate(1)
+    data = np.arange(640, dtype=np.float32).reshape(320, 2)
+    (chunk,) = output.deflate_chunks(data, 320, z)
+    assert chunk == zlib.compress(np.ascontiguousarray(data.view(np.uint8).reshape(-1, 4).T).tobytes(), 1)
+    t = _wide_scene()
+    got = _run_to(tmp_path / "z.h5", t)
+    t["output"]["compression"] = "none"
+    assert_same_frames(got, _run_to(tmp_path / "raw.h5", t))
+
+
+@pytest.mark.parametrize("n", [1, 255, 256, 65536, 65537, 99846, 998752, 131072, 2 ** 17 + 1])
+def test_chunk_rows_divide_the_count_where_they_can(n):
+    from sphsim.output import chunk_rows
+
+    rows = chunk_rows(n)
+    if n <= 65536:
+        assert rows == max(n, 256)
+    elif any(n % m == 0 and 8192 <= n // m <= 65536 for m in range(2, n // 8192 + 1)):
+        assert n % rows == 0 and 8192 <= rows <= 65536
+    else:
+        assert rows == 65536
