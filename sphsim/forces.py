@@ -73,7 +73,7 @@ def force_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rin
                   wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
                   MUELLER, MORRIS, GRADK, MORRISK):
     """The acceleration of particle i from the entries nbr[i, a:b]; with SCATTER each
-    pair's term is also subtracted from acc[:, j] (every term is antisymmetric in i, j,
+    pair's term is also subtracted from acc[j] (every term is antisymmetric in i, j,
     so a pair is computed once). Mirror code only in the ghost segment (GHOSTS; like the
     other choices, a constant at each call site)."""
     z = prm[L.ZERO]
@@ -141,10 +141,10 @@ def force_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rin
         ay += ty
         az += tz
         if SCATTER:
-            acc[0, j] -= tx
-            acc[1, j] -= ty
+            acc[j, 0] -= tx
+            acc[j, 1] -= ty
             if DIM == 3:
-                acc[2, j] -= tz
+                acc[j, 2] -= tz
     return ax, ay, az
 
 
@@ -175,9 +175,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
 
     @pjit
-    def force_pass(pos, vel, rho, prs, pk, n, nbr, nu, nn, nr, ng, prm, acc, ref, plan, tmax):
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, nr, ng, prm, acc, ref, plan, tmax):
         """pk: the packed particle rows (grid.pack_row), one cache line per neighbour. The
-        upper real neighbours closer than h are nbr[i, nu[i]:nn[i]], the wall ghosts
+        real neighbours closer than h are nbr[i, :nn[i]], the wall ghosts
         nbr[i, nr[i]:nr[i] + ng[i]] (layout.py, grid.build_list_density_pass); plan:
         grid.chunk_plan's."""
         z = prm[L.ZERO]
@@ -193,10 +193,10 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         # zero the chunks this one writes to (c .. c + NC - 1): no chunk of
                         # colour 0 writes there, and the other colours come later
                         for i in range(c * size, min(n, (c + NC) * size)):
-                            acc[0, i] = z
-                            acc[1, i] = z
+                            acc[i, 0] = z
+                            acc[i, 1] = z
                             if DIM == 3:
-                                acc[2, i] = z
+                                acc[i, 2] = z
                     for i in range(c * size, min(n, (c + 1) * size)):
                         xi = pos[0, i]
                         yi = pos[1, i]
@@ -204,7 +204,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         vxi = vel[0, i]
                         vyi = vel[1, i]
                         vzi = vel[2, i] if DIM == 3 else z
-                        ax, ay, az = force_segment(i, nu[i], nn[i], False, HALF, xi, yi, zi, vxi,
+                        ax, ay, az = force_segment(i, 0, nn[i], False, HALF, xi, yi, zi, vxi,
                                                    vyi, vzi, rho[i], pk[i, SRINV], prs[i], z, z,
                                                    z, nbr, pk, prm, acc, lx, ly, lz, DIM, P0,
                                                    P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
@@ -223,29 +223,29 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                             ay += gy
                             az += gz
                         if accumulate or HALF:
-                            acc[0, i] += ax
-                            acc[1, i] += ay
+                            acc[i, 0] += ax
+                            acc[i, 1] += ay
                             if DIM == 3:
-                                acc[2, i] += az
+                                acc[i, 2] += az
                         else:
-                            acc[0, i] = ax
-                            acc[1, i] = ay
+                            acc[i, 0] = ax
+                            acc[i, 1] = ay
                             if DIM == 3:
-                                acc[2, i] = az
+                                acc[i, 2] = az
                 if EXTERNAL and colour == NC - 1:  # the chunks now complete (grid.chunk_tasks)
                     a, b = finished_range(t, NC, size, nchunk, n)
                     tam = z
                     tvm = z
                     for i in range(a, b):
-                        ax = acc[0, i] + prm[L.G]
-                        ay = acc[1, i] + prm[L.G + 1]
-                        acc[0, i] = ax
-                        acc[1, i] = ay
+                        ax = acc[i, 0] + prm[L.G]
+                        ay = acc[i, 1] + prm[L.G + 1]
+                        acc[i, 0] = ax
+                        acc[i, 1] = ay
                         a2 = ax * ax + ay * ay
                         v2 = vel[0, i] * vel[0, i] + vel[1, i] * vel[1, i]
                         if DIM == 3:
-                            az = acc[2, i] + prm[L.G + 2]
-                            acc[2, i] = az
+                            az = acc[i, 2] + prm[L.G + 2]
+                            acc[i, 2] = az
                             a2 += az * az
                             v2 += vel[2, i] * vel[2, i]
                         tam = max(tam, a2)
@@ -277,15 +277,15 @@ def pack_pressure(prs, n, pk, dim):
 @pjit
 def external_pass(acc, vel, n, prm):
     """Add gravity; return (max |a|^2, max |v|^2) for the time-step limits."""
-    dim = acc.shape[0]
+    dim = acc.shape[1]
     amax = prm[L.ZERO]
     vmax = prm[L.ZERO]
     for i in prange(n):
         a2 = prm[L.ZERO]
         v2 = prm[L.ZERO]
         for a in range(dim):
-            ai = acc[a, i] + prm[L.G + a]
-            acc[a, i] = ai
+            ai = acc[i, a] + prm[L.G + a]
+            acc[i, a] = ai
             a2 += ai * ai
             v2 += vel[a, i] * vel[a, i]
         amax = max(amax, a2)

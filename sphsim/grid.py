@@ -245,7 +245,8 @@ def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
 
 
 @jit
-def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2):
+def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2,
+               UPPER):
     """Append to row i of nbr every particle j closer than the list cutoff to the
     point (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
     returns the new count (which may pass the row's end: then kl, the last slot,
@@ -253,7 +254,11 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
     cutoff are visited: whole layers and rows are culled by their distance, and
     the cells of a row along x within the remaining distance are one contiguous
     range of the sorted order. The point may lie outside the grid (a particle's
-    mirror image across a wall): cells are clipped to the grid."""
+    mirror image across a wall): cells are clipped to the grid. With UPPER (no
+    periodic axes; the point is particle i) only the particles j > i: the cells are
+    visited in the order of their index, so the layers and rows of cells below i's
+    are skipped and the rest of the scan starts after i, and the row comes out
+    ascending."""
     nx, ny, nz = gi[0], gi[1], gi[2]
     hc2 = prm[L.HC2]
     lx = prm[L.DHI] - prm[L.DLO]  # periodic lengths in the solver's precision
@@ -285,6 +290,10 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
             zb = min(zb, nz - 1)
         elif zb - za + 1 >= nz:
             za, zb, allz = 0, nz - 1, True
+    jmin = np.uint64(i + 1) if UPPER else np.uint64(0)
+    cyi = cell_coord(py, gf[1], gf[4], ny)
+    if UPPER and DIM == 3:
+        za = max(za, cell_coord(pz, gf[2], gf[5], nz))
     for czu in range(za, zb + 1):
         czz = czu
         gz = ty * 0  # distance from the point to this layer of cells along z
@@ -293,7 +302,10 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
                 czz = (czu % nz + nz) % nz
             if not allz:
                 gz = max(max(czu - tz, tz - (czu + 1)), gz) * csz
-        for cyu in range(ya, yb + 1):
+        y0 = ya
+        if UPPER and (DIM == 2 or czu == za):  # i's own layer: the rows from i's on
+            y0 = max(ya, cyi)
+        for cyu in range(y0, yb + 1):
             cyy = (cyu % ny + ny) % ny if P1 else cyu
             gy = ty * 0
             if not ally:
@@ -322,7 +334,7 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
                     e = cstart[row + xb + 1]
                 # unsigned indices: a signed one gets numba's negative-index wraparound
                 # test per load, which cost a fifth of the search (benchmarks/PERF_LOG.md)
-                for j in range(np.uint64(s), np.uint64(e)):
+                for j in range(max(np.uint64(s), jmin), np.uint64(e)):
                     dx = px - pos[0, j]
                     dy = py - pos[1, j]
                     dz = pz - pos[2, j] if DIM == 3 else dx - dx
@@ -336,7 +348,8 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
 def build_search_pass(ch: L.Choices):
     """The neighbour search for one set of choices: each particle's list of the
     particles (and wall ghosts) closer than the list cutoff (1 + skin) h, in
-    nbr[i, :nl[i]]; the positions are copied to `ref` (the skin test measures
+    nbr[i, :nl[i]] (without periodic axes only the particles after i: each pair
+    once; layout.py); the positions are copied to `ref` (the skin test measures
     motion from them).
 
     Cells are at least (1 + skin) h / R wide (R = layout.REACH), so a point's
@@ -351,14 +364,13 @@ def build_search_pass(ch: L.Choices):
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
     JBITS = L.JBITS
-
     HALF = L.half_pairs(ch)
 
     @pjit
-    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, nu, ref):
+    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, ref):
         """Returns (the longest list: one at or above nbr.shape[1] means overflow, the
-        largest j - i over the upper entries); nu[i]: where the upper entries start in
-        row i, nr[i]: where the ghost entries start (layout.py)."""
+        largest j - i over the real entries, with half pairs); nr[i]: where the ghost
+        entries start in row i (layout.py)."""
         kcap = nbr.shape[1]
         kl = kcap - 1
         hc = prm[L.HC]
@@ -373,32 +385,21 @@ def build_search_pass(ch: L.Choices):
             ref[1, i] = yi
             if DIM == 3:
                 ref[2, i] = zi
-            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2)
-            nr[i] = kr = min(k, kcap)
+            # with half pairs the particles j > i (ascending), else all but i itself
+            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1,
+                           P2, HALF)
+            kr = min(k, kcap)
             if HALF:
-                # without periodic axes the cells are visited in the order of their
-                # index, so the row is ascending: the lower entries (j <= i, ending with
-                # i itself) are a prefix; find where the upper ones (j > i) start
-                a = 0
-                b = kr
-                while a < b:
-                    mid = (a + b) >> 1
-                    if nbr[i, mid] <= i:
-                        a = mid + 1
-                    else:
-                        b = mid
-                nu[i] = a
-                if kr > a:
+                if kr > 0:
                     wmax = max(wmax, nbr[i, kr - 1] - i)
             else:
-                # i itself to slot 0, the only lower entry (the wrap-around rows are not
-                # ascending: each particle sums over all its neighbours)
                 for t in range(kr):
                     if nbr[i, t] == i:
-                        nbr[i, t] = nbr[i, 0]
-                        nbr[i, 0] = i
+                        nbr[i, t] = nbr[i, kr - 1]
+                        kr -= 1
+                        k -= 1
                         break
-                nu[i] = 1
+            nr[i] = kr
             if MIRROR:
                 # the nearer wall on each non-periodic axis (the rule every pass uses),
                 # mirrored across if within the cutoff
@@ -415,7 +416,7 @@ def build_search_pass(ch: L.Choices):
                 while S != 0:  # the nonempty subsets of mask
                     k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
                                    mz if S & 4 else zi, S << JBITS, i, k, kl, nbr, cstart, gi, gf,
-                                   prm, DIM, P0, P1, P2)
+                                   prm, DIM, P0, P1, P2, False)
                     S = (S - 1) & mask
             nl[i] = min(k, kcap)
             kmax = max(kmax, k)
@@ -473,9 +474,9 @@ def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, 
 
 
 @jit
-def lower_partners(nbr, nu, nn, n, i, out):
-    """With half pairs: the particles j < i that list i among their upper entries
-    closer than h (i's lower neighbours, which the passes do not read from i's row),
+def lower_partners(nbr, nn, n, i, out):
+    """With half pairs: the particles j < i that list i among their entries closer than
+    h (i's lower neighbours, which i's row does not hold),
     into out; returns how many, or, with i < 0, counts every particle's into out[:n]
     instead. Serial, for diagnostics and tests."""
     if i < 0:
@@ -483,7 +484,7 @@ def lower_partners(nbr, nu, nn, n, i, out):
             out[k] = 0
     m = 0
     for j in range(n if i < 0 else i):
-        for k in range(nu[j], nn[j]):
+        for k in range(nn[j]):
             e = nbr[j, k]
             if i < 0:
                 out[e] += 1
@@ -545,13 +546,11 @@ def finished_range(t, NC, size, nchunk, n):
 
 def build_list_density_pass(ch: L.Choices, with_eos: bool):
     """The density between list builds: the same sum over the kept list (entries
-    beyond h add exactly zero), reordering the upper real and the ghost segments of
-    each row (layout.py) in place so that the entries now closer than h come first
-    (up to nn[i] and nr[i] + ng[i]) for the force pass. Without periodic axes
-    (layout.half_pairs) each pair is computed once, by its lower index, and added to
-    both (chunk_plan), so the lower segments are not read; with periodic axes the
-    lower segment is i alone. With `with_eos` the pressure is computed in the same
-    pass."""
+    beyond h add exactly zero), reordering the real and the ghost segments of each
+    row (layout.py) in place so that the entries now closer than h come first (nn[i]
+    and ng[i] of them) for the force pass. Without periodic axes (layout.half_pairs)
+    a row holds the particles after i, and each pair's term is added to both
+    (chunk_plan). With `with_eos` the pressure is computed in the same pass."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -563,7 +562,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     NC = NCOLOUR if HALF else 1
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nu, nr, ng, nl, rho, prs, pk, ref, plan):
+    def list_density_pass(pos, vel, n, prm, nbr, nn, nr, ng, nl, rho, prs, pk, ref, plan):
         """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
         the pressure slot is left for forces.pack_pressure). plan: chunk_plan's."""
         z = prm[L.ZERO]
@@ -587,10 +586,10 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
-                        acc, m = density_segment(i, nu[i], nr[i], False, HALF, xi, yi, zi, z,
+                        acc, m = density_segment(i, 0, nr[i], False, HALF, xi, yi, zi, z,
                                                  z, z, pos, nbr, prm, rho, lx, ly, lz, DIM, P0,
                                                  P1, P2, PAPER16)
-                        nn[i] = nu[i] + m
+                        nn[i] = m
                         if MIRROR:
                             m = 0
                             if nl[i] > nr[i]:  # most particles are far from the walls

@@ -62,7 +62,7 @@ def build_update_pass(ch: L.Choices):
                 v2 = z
                 ok = True
                 for a in range(DIM):
-                    v = vel[a, i] + acc[a, i] * dt
+                    v = vel[a, i] + acc[i, a] * dt
                     x = pos[a, i] + v * dt
                     lo = prm[L.DLO + a]
                     hi = prm[L.DHI + a]

@@ -11,18 +11,16 @@ share compiled (and cached) code.
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
 Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
-(1 + kernel.skin) h at the last build, in three segments: the lower real particles
-(S = 0 and j <= i, ascending, ending with i itself; with periodic axes i alone),
-nbr[i, :nu[i]]; the upper ones (j > i; with periodic axes every j other than i),
-nbr[i, nu[i]:nr[i]]; then the wall ghosts, nbr[i, nr[i]:nl[i]], so the loops over
-real neighbours carry no mirror code. The upper and ghost segments hold their
-entries closer than h first (up to nn[i] and nr[i] + ng[i]). The passes read only
-those two segments: without periodic axes (half_pairs) the density and the force
-pass compute each pair of real particles once, by the lower index, for both (the
-search writes the lower entries too: skipping them would cost a test per
-candidate). The
-nearest wall on an axis is the nearer of the two (the same rule in every pass),
-mirrored across when within the cutoff.
+(1 + kernel.skin) h at the last build: first the real particles (S = 0,
+nbr[i, :nr[i]]), then the wall ghosts (nbr[i, nr[i]:nl[i]]), so the loops over
+real neighbours carry no mirror code; each segment holds its entries closer than
+h first (nn[i] and ng[i] of them). Without periodic axes (half_pairs) the real
+segment holds only the particles j > i: the search scans only the cells from
+i's on, and the density and force passes compute each pair once, by its lower
+index, for both. With periodic axes it holds every j other than i. i itself is
+never listed (the density adds its own term). The nearest wall on an axis is
+the nearer of the two (the same rule in every pass), mirrored across when
+within the cutoff.
 """
 
 from __future__ import annotations
@@ -70,9 +68,9 @@ class Choices(NamedTuple):
 
 
 def half_pairs(ch: "Choices") -> bool:
-    """Whether the density and force passes compute each pair once (grid.chunk_plan):
-    not with periodic axes, whose wrap-around pairs join the two ends of the particle
-    order (the chunks would be as long as the domain)."""
+    """Whether the lists hold each pair once and the density and force passes compute
+    it once (grid.chunk_plan): not with periodic axes, whose wrap-around pairs join
+    the two ends of the particle order (the chunks would be as long as the domain)."""
     return not any(ch.periodic[:ch.dim])
 
 

@@ -77,7 +77,10 @@ class Stepper:
         self.vel = np.zeros((dim, cap), dt)
         self.ids = np.zeros(cap, np.int64)
         self.pos[:, :n], self.vel[:, :n], self.ids[:n] = pos, vel, ids
-        self.acc = np.zeros((dim, cap), dt)
+        # accelerations, one row per particle (the pair passes add to a neighbour's three
+        # components in one cache line); self.acc is the (dim, capacity) view
+        self.acc_rows = np.zeros((cap, dim), dt)
+        self.acc = self.acc_rows.T
         self.rho = np.zeros(cap, dt)
         # packed rows for the force pass (position, velocity, pressure, 1 / rho[, rho]);
         # also the scratch of the reorder at a list build
@@ -86,11 +89,10 @@ class Stepper:
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        # row i of nbr (layout.py): lower real particles nbr[i, :nu[i]], upper ones
-        # nbr[i, nu[i]:nr[i]] (those closer than h up to nn[i]), then wall ghosts
-        # nbr[i, nr[i]:nl[i]] (closer than h: ng[i] of them)
+        # row i of nbr (layout.py): real particles nbr[i, :nr[i]] (with half pairs those
+        # after i; those closer than h first, nn[i]), then wall ghosts nbr[i, nr[i]:nl[i]]
+        # (closer than h first: ng[i])
         self.nn = np.zeros(cap, np.int32)
-        self.nu = np.zeros(cap, np.int32)
         self.nl = np.zeros(cap, np.int32)
         self.nr = np.zeros(cap, np.int32)
         self.ng = np.zeros(cap, np.int32)
@@ -147,15 +149,15 @@ class Stepper:
             self.stale = False
             while True:
                 kmax, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
-                                     self.nbr, self.nl, self.nr, self.nu, self.ref)
+                                     self.nbr, self.nl, self.nr, self.ref)
                 if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
                     grid.chunk_plan(self.n, reach, self.plan)
                     break
                 # more entries than the list holds (a compressed state): grow and redo
                 self.nbr = np.zeros((self.capacity, max(int(math.ceil(kmax * 1.1)), kmax + 8)),
                                     np.int32)
-        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nu,
-                               self.nr, self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
+        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nr,
+                               self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
                                self.plan)
 
     def forces(self):
@@ -163,8 +165,8 @@ class Stepper:
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                     self.nbr, self.nu, self.nn, self.nr, self.ng, self.prm,
-                                     self.acc, self.ref, self.plan, self.tmax)
+                                     self.nbr, self.nn, self.nr, self.ng, self.prm,
+                                     self.acc_rows, self.ref, self.plan, self.tmax)
 
     def update(self, dt) -> int:
         """Advance by dt; mark the list stale once it may miss a pair. Returns the number
@@ -178,7 +180,7 @@ class Stepper:
         near a wall): a fluid that moves together, such as a surge along the floor,
         keeps its lists longer under the second."""
         nbad, d2, l0, l1, l2, h0, h1, h2 = self.passes["update"](
-            self.pos, self.vel, self.acc, self.rho, self.n, self.dtype.type(dt), self.prm,
+            self.pos, self.vel, self.acc_rows, self.rho, self.n, self.dtype.type(dt), self.prm,
             self.obst, self.flags, self.ref, self.upart)
         skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
         if not d2 <= skin2:
@@ -190,25 +192,25 @@ class Stepper:
         return nbad
 
     def neighbours(self, i: int) -> np.ndarray:
-        """Particle i's entries closer than h at the last density: i itself, its lower
-        neighbours (with half pairs, the particles that list i; layout.py), and the first
-        entries of its upper and ghost segments."""
+        """Particle i's entries closer than h at the last density: i itself, with half
+        pairs the particles before it that list it (layout.py), and the first entries of
+        its real and ghost segments."""
         r = self.nbr[i]
         lower = np.array([i], np.int32)
         if L.half_pairs(self.ch):
-            out = np.zeros(max(self.nbr.shape[1], 1) + 8, np.int32)
-            m = grid.lower_partners(self.nbr, self.nu, self.nn, self.n, i, out)
+            out = np.zeros(max(self.n, 1), np.int32)
+            m = grid.lower_partners(self.nbr, self.nn, self.n, i, out)
             lower = np.concatenate([out[:m], lower])
-        return np.concatenate([lower, r[self.nu[i]: self.nn[i]],
+        return np.concatenate([lower, r[: self.nn[i]],
                                r[self.nr[i]: self.nr[i] + self.ng[i]]])
 
     def neighbour_counts(self) -> np.ndarray:
         """Per particle, the entries closer than h (the particle itself included)."""
         n = self.n
-        counts = 1 + self.nn[:n] - self.nu[:n] + (self.ng[:n] if self.ch.mirror else 0)
+        counts = 1 + self.nn[:n] + (self.ng[:n] if self.ch.mirror else 0)
         if L.half_pairs(self.ch):
             lower = np.zeros(max(n, 1), np.int64)
-            grid.lower_partners(self.nbr, self.nu, self.nn, n, -1, lower)
+            grid.lower_partners(self.nbr, self.nn, n, -1, lower)
             counts = counts + lower[:n]
         return counts
 
@@ -260,15 +262,15 @@ class Stepper:
         t3 = clock()
         forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
         self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.nu, self.nn, self.nr, self.ng, prm, self.acc,
+                                      self.nbr, self.nn, self.nr, self.ng, prm, self.acc_rows,
                                       self.ref, self.plan, self.tmax)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nu, self.nn,
-                 self.nr, self.ng, prm, self.acc, self.ref, self.plan, self.tmax)
+            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn,
+                 self.nr, self.ng, prm, self.acc_rows, self.ref, self.plan, self.tmax)
         t5 = clock()
-        amax2, vmax2 = forces.external_pass(self.acc, self.vel, n, prm)
+        amax2, vmax2 = forces.external_pass(self.acc_rows, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))
         t6 = clock()
         nbad = self.update(dt)
@@ -297,6 +299,6 @@ class Stepper:
         return k
 
     def bytes_allocated(self) -> int:
-        arrays = [self.pos, self.vel, self.ids, self.acc, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nu, self.nl, self.nr, self.ng,
+        arrays = [self.pos, self.vel, self.ids, self.acc_rows, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng,
                   self.ref, self.nbr, self.cstart]
         return int(sum(a.nbytes for a in arrays))

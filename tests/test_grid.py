@@ -124,17 +124,15 @@ def check_against_brute_force(sim, points, mirror=False):
         got = [(int(e & L.JMASK), int(e >> L.JBITS)) for e in entries]
         assert len(got) == len(set(got)), f"particle {i}: duplicate neighbour entries {got}"
         assert s.nl[i] <= s.nbr.shape[1]
-        # the row's layout (layout.py): lower real particles (j <= i, ascending, ending
-        # with i; with periodic axes i alone), upper ones (j > i; with periodic axes
-        # every j but i), ghosts
+        # the row's layout (layout.py): real particles (with half pairs those after i;
+        # with periodic axes every one but i), then ghosts
         row = s.nbr[i, : s.nl[i]].astype(np.int64)
-        assert 1 <= s.nu[i] <= s.nn[i] <= s.nr[i] <= s.nl[i]
+        assert s.nn[i] <= s.nr[i] <= s.nl[i]
         assert all(row[: s.nr[i]] >> L.JBITS == 0) and all(row[s.nr[i]:] >> L.JBITS != 0)
-        lower, upper = row[: s.nu[i]], row[s.nu[i]: s.nr[i]]
         if any(periodic):
-            assert list(lower) == [i] and i not in upper
+            assert i not in row[: s.nr[i]]
         else:
-            assert all(np.diff(lower) > 0) and lower[-1] == i and all(upper > i)
+            assert all(row[: s.nr[i]] > i)
         found = set(got) - {(i, 0)}  # a particle may list itself (the force pass skips it)
         assert sure[i] - {(i, 0)} <= found <= maybe[i], (
             f"particle {i} at {pos[i]}: missing {sorted(sure[i] - {(i, 0)} - found)}, "

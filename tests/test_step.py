@@ -50,7 +50,7 @@ def test_kept_lists_stay_exact_while_particles_move_less_than_half_the_skin(wall
     s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
     s.cell_min = h * (1 + skin) / L.REACH
     s.neighbour_pass()
-    assert s.nl[: s.n].sum() > s.neighbour_counts().sum()  # the skin shell holds entries
+    assert s.nl[: s.n].sum() > (s.nn + s.ng)[: s.n].sum()  # the skin shell holds entries
     ref = s.pos[:, : s.n].copy()
     for _ in range(3):  # random moves, each to within 0.49 skin h of the build
         d = rng.normal(size=(3, s.n))
