@@ -121,9 +121,16 @@ def cell_coord(x, o, inv, n):
 
 
 @jit
+def kern_constants(prm):
+    """The numbers kern needs, read from prm once per particle (a loop that also stores
+    would reload them for every entry: LLVM cannot tell the arrays apart)."""
+    return (prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR], prm[L.H16], prm[L.P08], prm[L.ZERO])
+
+
+@jit
 def kern(r2, kc, paper16):
-    """W(r) / C, the density kernel without its constant; zero for r >= h. kc: (h^2,
-    1 / h^2, 1, 4, h^1.6, 0.8, 0) in the solver's precision. (Choices are plain
+    """W(r) / C, the density kernel without its constant; zero for r >= h. kc:
+    kern_constants, in the solver's precision. (Choices are plain
     arguments: a constant at every call site, so LLVM folds them, and no jitted
     function is captured in a closure, which would defeat numba's disk cache.)"""
     if paper16 == 2:  # Wendland C2 (density_kernel index 2), branch-free: q = 1 beyond h
@@ -448,9 +455,8 @@ def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, 
     site)."""
     h2 = prm[L.H2]
     acc = prm[L.ZERO]
-    kc = (prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR], prm[L.H16], prm[L.P08], prm[L.ZERO])
-    # unsigned indices (no wraparound test per load, as in scan_point); the constants
-    # read once (the stores would make LLVM reload them per entry)
+    kc = kern_constants(prm)
+    # unsigned indices: no wraparound test per load (as in scan_point)
     iu = np.uint64(i)
     c = np.uint64(a)
     for k in range(np.uint64(a), np.uint64(b)):
@@ -476,9 +482,9 @@ def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, 
 @jit
 def lower_partners(nbr, nn, n, i, out):
     """With half pairs: the particles j < i that list i among their entries closer than
-    h (i's lower neighbours, which i's row does not hold),
-    into out; returns how many, or, with i < 0, counts every particle's into out[:n]
-    instead. Serial, for diagnostics and tests."""
+    h (i's lower neighbours, which i's row does not hold) into out; returns how many.
+    With i < 0 it counts every particle's lower neighbours into out[:n] instead.
+    Serial, for diagnostics and tests."""
     if i < 0:
         for k in range(n):
             out[k] = 0
@@ -570,8 +576,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
-        kc = (prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR], prm[L.H16], prm[L.P08], z)
-        w0 = kern(z, kc, PAPER16)  # i itself
+        w0 = kern(z, kern_constants(prm), PAPER16)  # i itself
         size, nchunk = plan[0], plan[1]
         for colour in range(NC):
             for t in prange(chunk_tasks(nchunk, colour, NC)):
