@@ -29,7 +29,7 @@ from numba import prange
 
 from . import layout as L
 from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point, task_chunk,
-                   walls_of)
+                   walls_of, written_range)
 from .jit import jit, pjit
 from .kernels import lap_visc
 
@@ -190,9 +190,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 c = task_chunk(t, colour, NC)
                 if 0 <= c < nchunk:
                     if HALF and not accumulate and colour == 0:
-                        # zero the chunks this one writes to (c .. c + NC - 1): no chunk of
-                        # colour 0 writes there, and the other colours come later
-                        for i in range(c * size, min(n, (c + NC) * size)):
+                        a, b = written_range(c, NC, size, n)
+                        for i in range(a, b):
                             acc[i, 0] = z
                             acc[i, 1] = z
                             if DIM == 3:
@@ -237,17 +236,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     tam = z
                     tvm = z
                     for i in range(a, b):
-                        ax = acc[i, 0] + prm[L.G]
-                        ay = acc[i, 1] + prm[L.G + 1]
-                        acc[i, 0] = ax
-                        acc[i, 1] = ay
-                        a2 = ax * ax + ay * ay
-                        v2 = vel[0, i] * vel[0, i] + vel[1, i] * vel[1, i]
-                        if DIM == 3:
-                            az = acc[i, 2] + prm[L.G + 2]
-                            acc[i, 2] = az
-                            a2 += az * az
-                            v2 += vel[2, i] * vel[2, i]
+                        a2, v2 = add_gravity(acc, vel, i, prm, DIM)
                         tam = max(tam, a2)
                         tvm = max(tvm, v2)
                     tmax[t, 0] = tam
@@ -274,20 +263,31 @@ def pack_pressure(prs, n, pk, dim):
         pk[i, 2 * dim] = prs[i]
 
 
+@jit
+def add_gravity(acc, vel, i, prm, dim):
+    """acc[i] += g; returns (|a_i|^2, |v_i|^2) for the time-step limits (the production
+    force pass and the phased step's external_pass)."""
+    ax = acc[i, 0] + prm[L.G]
+    ay = acc[i, 1] + prm[L.G + 1]
+    acc[i, 0] = ax
+    acc[i, 1] = ay
+    a2 = ax * ax + ay * ay
+    v2 = vel[0, i] * vel[0, i] + vel[1, i] * vel[1, i]
+    if dim == 3:
+        az = acc[i, 2] + prm[L.G + 2]
+        acc[i, 2] = az
+        a2 += az * az
+        v2 += vel[2, i] * vel[2, i]
+    return a2, v2
+
+
 @pjit
 def external_pass(acc, vel, n, prm):
     """Add gravity; return (max |a|^2, max |v|^2) for the time-step limits."""
-    dim = acc.shape[1]
     amax = prm[L.ZERO]
     vmax = prm[L.ZERO]
     for i in prange(n):
-        a2 = prm[L.ZERO]
-        v2 = prm[L.ZERO]
-        for a in range(dim):
-            ai = acc[i, a] + prm[L.G + a]
-            acc[i, a] = ai
-            a2 += ai * ai
-            v2 += vel[a, i] * vel[a, i]
+        a2, v2 = add_gravity(acc, vel, i, prm, acc.shape[1])
         amax = max(amax, a2)
         vmax = max(vmax, v2)
     return amax, vmax

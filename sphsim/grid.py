@@ -543,6 +543,14 @@ def task_chunk(t, colour, NC):
 
 
 @jit
+def written_range(c, NC, size, n):
+    """The particles chunk c writes to (itself and the NC - 1 chunks after it), which
+    a chunk of colour 0 zeroes before it runs: no other chunk of colour 0 writes there,
+    and the other colours come later."""
+    return c * size, min(n, (c + NC) * size)
+
+
+@jit
 def finished_range(t, NC, size, nchunk, n):
     """The particles the last colour's task t finishes (chunk_tasks)."""
     a = max(t * NC - 1, 0) * size
@@ -583,9 +591,8 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 c = task_chunk(t, colour, NC)
                 if 0 <= c < nchunk:
                     if HALF and colour == 0:
-                        # zero the chunks this one adds to (c .. c + NC - 1): no chunk of
-                        # colour 0 adds there, and the other colours come later
-                        for i in range(c * size, min(n, (c + NC) * size)):
+                        a, b = written_range(c, NC, size, n)
+                        for i in range(a, b):
                             rho[i] = z
                     for i in range(c * size, min(n, (c + 1) * size)):
                         xi = pos[0, i]

@@ -73,7 +73,7 @@ def chunk_rows(n: int) -> int:
     """Rows per chunk of the particle datasets: a divisor of the particle count n
     between 8,192 and 65,536 rows where there is one (n itself up to 65,536), so the
     frames of a run whose count stays fixed fill whole chunks and are written
-    precompressed (deflate_chunk); otherwise 65,536."""
+    precompressed (deflate_chunks); otherwise 65,536."""
     n = int(n)
     if n <= 65536:
         return max(n, 256)
@@ -284,7 +284,7 @@ class Writer:
             data = {name: np.ascontiguousarray(sim.field(name), dtype=parts[name].dtype)
                     for name in self.fields}
             # whole chunks: compressed in threads, written as they are
-            direct = [name for name, z in self._gzip.items()
+            direct = [name for name in self._gzip
                       if n and off % parts[name].chunks[0] == 0 and n % parts[name].chunks[0] == 0]
             packed = dict(zip(direct, _pool().map(
                 lambda name: deflate_chunks(data[name], parts[name].chunks[0], self._gzip[name]),

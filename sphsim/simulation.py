@@ -157,7 +157,7 @@ class Simulation:
         per_particle *= np.dtype(self.scene["output.precision"]).itemsize
         per_particle += 8 * ("id" in fields)
         n_end = s.capacity
-        interior = s.neighbour_counts() - 1  # each list holds the particle itself
+        interior = s.neighbour_counts() - 1  # the counts include the particle itself
         return dict(
             particles=n, capacity=s.capacity,
             lattice_neighbours=self.lattice_neighbours,
