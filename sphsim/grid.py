@@ -396,6 +396,7 @@ def build_search_pass(ch: L.Choices):
             k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1,
                            P2, HALF)
             kr = min(k, kcap)
+            dropped = 0  # i itself, taken out of a row that held it
             if HALF:
                 if kr > 0:
                     wmax = max(wmax, nbr[i, kr - 1] - i)
@@ -405,6 +406,7 @@ def build_search_pass(ch: L.Choices):
                         nbr[i, t] = nbr[i, kr - 1]
                         kr -= 1
                         k -= 1
+                        dropped = 1
                         break
             nr[i] = kr
             if MIRROR:
@@ -426,7 +428,9 @@ def build_search_pass(ch: L.Choices):
                                    prm, DIM, P0, P1, P2, False)
                     S = (S - 1) & mask
             nl[i] = min(k, kcap)
-            kmax = max(kmax, k)
+            # the overflow test counts i too: a row that filled the list had its last
+            # entry overwritten by later candidates, and dropping i must not make it fit
+            kmax = max(kmax, k + dropped)
         return kmax, wmax
 
     return search_pass

@@ -256,6 +256,19 @@ def test_neighbours_fully_periodic_equal_minimum_image_brute_force(case):
     check_against_brute_force(sim, pts)
 
 
+def test_periodic_rows_that_overflow_by_the_particle_itself_are_regrown():
+    # found by the test above: 47 particles at 5 places, so each row overfills its list;
+    # the search drops i itself from its row afterwards, and that must not turn a row
+    # one entry too long (its last entry overwritten by later candidates) into a fit
+    at = {"a": [0.0, 0.0, 1.5], "b": [0.5, 0.0, 2.0], "c": [0.0, 0.0, 2.0], "d": [0.0, 0.5, 2.0]}
+    order = "xbcabbcbaaaacbaabddbcbbaadddccccccaccccacycaaaa"
+    pts = np.array([[-0.125, 0.0, 1.5] if k == "x" else [-0.375, 0.0, 1.5] if k == "y" else at[k]
+                    for k in order])
+    sim = stepper_with(pts, 0.25, [-0.75, 0.0, 1.25], [0.5, 1.0, 2.25], walls="mirror",
+                       periodic=[True, True, True])
+    check_against_brute_force(sim, pts)
+
+
 def test_periodic_neighbours_across_the_seam():
     # two particles 0.02 apart across the x seam (0.99 and 0.01) are neighbours
     pts = np.array([[0.99, 0.5, 0.5], [0.01, 0.5, 0.5], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
