@@ -24,7 +24,7 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
-from .jit import jit, pjit
+from .jit import inline, jit, pjit
 from .eos import pressure
 
 NCHUNK = 64  # fixed chunking of the parallel bounding-box reduction (thread-count independent)
@@ -448,7 +448,7 @@ def mirror_point(xj, yj, zj, S, wx, wy, wz, DIM):
     return xj, yj, zj
 
 
-@jit
+@inline
 def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho, lx,
                     ly, lz, DIM, P0, P1, P2, KERNEL):
     """The kernel sum over nbr[i, a:b] at (xi, yi, zi), the segment reordered in place

@@ -57,3 +57,7 @@ FLAGS = dict(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy", bou
 
 jit = njit(**FLAGS)  # scalar helpers and serial loops
 pjit = njit(parallel=True, **FLAGS)  # loops over particles (prange)
+# a helper inlined into its caller by numba before typing, so that the choices it is passed
+# as constants fold away (LLVM left the density pass's segment loop an out-of-line call
+# with them as run-time arguments: 20 % of the pass; benchmarks/PERF_LOG.md #22)
+inline = njit(inline="always", **FLAGS)
