@@ -69,10 +69,11 @@ def grad_over_r(r, kc, kind):
 
 
 @jit
-def force_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi, wx,
-                  wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
+def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi,
+                  wx, wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
                   MUELLER, MORRIS, GRADK, MORRISK):
-    """The acceleration of particle i from the entries nbr[i, a:b]; with SCATTER each
+    """The acceleration of particle i from the entries a:b of its row (nbr[base:], base =
+    off[i]); with SCATTER each
     pair's term is also subtracted from acc[j] (every term is antisymmetric in i, j,
     so a pair is computed once). Mirror code only in the ghost segment (GHOSTS; like the
     other choices, a constant at each call site)."""
@@ -92,7 +93,7 @@ def force_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rin
     ay = z
     az = z
     for k in range(a, b):
-        e = nbr[i, k]
+        e = nbr[base + k]
         j = np.uint32(e & L.JMASK)  # unsigned: no negative-index wraparound per load
         xj = pk[j, 0]
         yj = pk[j, 1]
@@ -175,11 +176,11 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
 
     @pjit
-    def force_pass(pos, vel, rho, prs, pk, n, nbr, nn, nr, ng, prm, acc, ref, plan, tmax):
+    def force_pass(pos, vel, rho, prs, pk, n, nbr, off, nn, nr, ng, prm, acc, ref, plan, tmax):
         """pk: the packed particle rows (grid.pack_row), one cache line per neighbour. The
-        real neighbours closer than h are nbr[i, :nn[i]], the wall ghosts
-        nbr[i, nr[i]:nr[i] + ng[i]] (layout.py, grid.build_list_density_pass); plan:
-        grid.chunk_plan's."""
+        real neighbours closer than h are the first nn[i] entries of i's row (nbr[off[i]:]),
+        the wall ghosts its entries nr[i]:nr[i] + ng[i] (layout.py,
+        grid.build_list_density_pass); plan: grid.chunk_plan's."""
         z = prm[L.ZERO]
         lx = prm[L.DHI] - prm[L.DLO]
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
@@ -203,17 +204,17 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         vxi = vel[0, i]
                         vyi = vel[1, i]
                         vzi = vel[2, i] if DIM == 3 else z
-                        ax, ay, az = force_segment(i, 0, nn[i], False, HALF, xi, yi, zi, vxi,
-                                                   vyi, vzi, rho[i], pk[i, SRINV], prs[i], z, z,
-                                                   z, nbr, pk, prm, acc, lx, ly, lz, DIM, P0,
-                                                   P1, P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
-                                                   GRADK, MORRISK)
+                        ax, ay, az = force_segment(i, off[i], 0, nn[i], False, HALF, xi, yi, zi,
+                                                   vxi, vyi, vzi, rho[i], pk[i, SRINV], prs[i],
+                                                   z, z, z, nbr, pk, prm, acc, lx, ly, lz, DIM,
+                                                   P0, P1, P2, NOSLIP, PRESSURE, MUELLER,
+                                                   MORRIS, GRADK, MORRISK)
                         if MIRROR and ng[i] > 0:
                             # the walls chosen at the list build, as the density passes
                             wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm,
                                                   DIM, P0, P1, P2)
-                            gx, gy, gz = force_segment(i, nr[i], nr[i] + ng[i], True, False, xi,
-                                                       yi, zi, vxi, vyi, vzi, rho[i],
+                            gx, gy, gz = force_segment(i, off[i], nr[i], nr[i] + ng[i], True,
+                                                       False, xi, yi, zi, vxi, vyi, vzi, rho[i],
                                                        pk[i, SRINV], prs[i], wx, wy, wz, nbr,
                                                        pk, prm, acc, lx, ly, lz, DIM, P0, P1,
                                                        P2, NOSLIP, PRESSURE, MUELLER, MORRIS,

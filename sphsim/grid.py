@@ -252,12 +252,12 @@ def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
 
 
 @jit
-def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2,
+def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2,
                UPPER):
-    """Append to row i of nbr every particle j closer than the list cutoff to the
-    point (px, py, pz) (the minimum image on periodic axes), as j | tag, from slot k on;
-    returns the new count (which may pass the row's end: then kl, the last slot,
-    is overwritten and the caller grows the list). Only the cells within the
+    """Append to row i of nbr (the entries from nbr[base] on) every particle j closer
+    than the list cutoff to the point (px, py, pz) (the minimum image on periodic axes),
+    as j | tag, from slot k on; returns the new count (which may pass the row's end: then
+    kl, the row's last slot, is overwritten and the caller grows the rows). Only the cells within the
     cutoff are visited: whole layers and rows are culled by their distance, and
     the cells of a row along x within the remaining distance are one contiguous
     range of the sorted order. The point may lie outside the grid (a particle's
@@ -347,16 +347,16 @@ def scan_point(pos, px, py, pz, tag, i, k, kl, nbr, cstart, gi, gf, prm, DIM, P0
                     dz = pz - pos[2, j] if DIM == 3 else dx - dx
                     dx, dy, dz, r2 = min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2)
                     # branch-free compaction: write always, advance if inside
-                    nbr[i, np.uint64(min(k, kl))] = np.int32(j) | tag
+                    nbr[base + np.uint64(min(k, kl))] = np.int32(j) | tag
                     k += r2 < hc2
     return k
 
 
 def build_search_pass(ch: L.Choices):
     """The neighbour search for one set of choices: each particle's list of the
-    particles (and wall ghosts) closer than the list cutoff (1 + skin) h, in
-    nbr[i, :nl[i]] (without periodic axes only the particles after i: each pair
-    once; layout.py); the positions are copied to `ref` (the skin test measures
+    particles (and wall ghosts) closer than the list cutoff (1 + skin) h, in its row
+    nbr[off[i]:off[i] + nl[i]] (without periodic axes only the particles after i: each
+    pair once; layout.py); the positions are copied to `ref` (the skin test measures
     motion from them).
 
     Cells are at least (1 + skin) h / R wide (R = layout.REACH), so a point's
@@ -374,66 +374,121 @@ def build_search_pass(ch: L.Choices):
     HALF = L.half_pairs(ch)
 
     @pjit
-    def search_pass(pos, n, cstart, gi, gf, prm, nbr, nl, nr, ref):
-        """Returns (the longest list: one at or above nbr.shape[1] means overflow, the
-        largest j - i over the real entries, with half pairs); nr[i]: where the ghost
-        entries start in row i (layout.py)."""
-        kcap = nbr.shape[1]
-        kl = kcap - 1
+    def search_pass(pos, n, cstart, gi, gf, prm, nbr, off, need, nl, nr, ref, reg, size):
+        """The rows are written chunk by chunk (plan_regions: rows [c size, (c + 1) size)
+        into nbr[reg[c]:reg[c + 1]], one after another, row i from off[i]). Returns (how
+        many chunks overflowed their region: then the regions must be planned anew from
+        `need` and the search redone, the largest j - i over the real entries, with half
+        pairs); need[i]: the entries row i needed (with periodic axes i itself counted
+        too); nr[i]: where the ghost entries start in row i (layout.py)."""
         hc = prm[L.HC]
-        hc2 = prm[L.HC2]
-        kmax = 0
         wmax = 0
-        for i in prange(n):
-            xi = pos[0, i]
-            yi = pos[1, i]
-            zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
-            ref[0, i] = xi
-            ref[1, i] = yi
-            if DIM == 3:
-                ref[2, i] = zi
-            # with half pairs the particles j > i (ascending), else all but i itself
-            k = scan_point(pos, xi, yi, zi, 0, i, 0, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1,
-                           P2, HALF)
-            kr = min(k, kcap)
-            dropped = 0  # i itself, taken out of a row that held it
-            if HALF:
-                if kr > 0:
-                    wmax = max(wmax, nbr[i, kr - 1] - i)
-            else:
-                for t in range(kr):
-                    if nbr[i, t] == i:
-                        nbr[i, t] = nbr[i, kr - 1]
-                        kr -= 1
-                        k -= 1
-                        dropped = 1
-                        break
-            nr[i] = kr
-            if MIRROR:
-                # the nearer wall on each non-periodic axis (the rule every pass uses),
-                # mirrored across if within the cutoff
-                wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
-                mask = 0
-                if not P0 and abs(xi - wx) < hc:
-                    mask |= 1
-                if not P1 and abs(yi - wy) < hc:
-                    mask |= 2
-                if DIM == 3 and not P2 and abs(zi - wz) < hc:
-                    mask |= 4
-                mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
-                S = mask
-                while S != 0:  # the nonempty subsets of mask
-                    k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
-                                   mz if S & 4 else zi, S << JBITS, i, k, kl, nbr, cstart, gi, gf,
-                                   prm, DIM, P0, P1, P2, False)
-                    S = (S - 1) & mask
-            nl[i] = min(k, kcap)
-            # the overflow test counts i too: a row that filled the list had its last
-            # entry overwritten by later candidates, and dropping i must not make it fit
-            kmax = max(kmax, k + dropped)
-        return kmax, wmax
+        over = 0
+        dummy = nbr.size - 1  # where an overflowed chunk's rows are only counted
+        for c in prange(reg.size - 1):
+            ptr = reg[c]
+            end = reg[c + 1]
+            full = False
+            for i in range(c * size, min(n, (c + 1) * size)):
+                if full:  # count only: every candidate written to the one spare slot
+                    base = np.uint64(dummy)
+                    kcap = 1
+                else:
+                    base = np.uint64(ptr)
+                    kcap = end - ptr
+                off[i] = base
+                kl = kcap - 1
+                xi = pos[0, i]
+                yi = pos[1, i]
+                zi = pos[2, i] if DIM == 3 else prm[L.ZERO]
+                ref[0, i] = xi
+                ref[1, i] = yi
+                if DIM == 3:
+                    ref[2, i] = zi
+                # with half pairs the particles j > i (ascending), else all but i itself
+                k = scan_point(pos, xi, yi, zi, 0, i, base, 0, kl, nbr, cstart, gi, gf, prm, DIM,
+                               P0, P1, P2, HALF)
+                kr = min(k, kcap)
+                dropped = 0  # i itself, taken out of a row that held it
+                if HALF:
+                    if kr > 0 and not full:
+                        wmax = max(wmax, nbr[base + np.uint64(kr - 1)] - i)
+                else:
+                    for t in range(kr):
+                        if nbr[base + np.uint64(t)] == i:
+                            nbr[base + np.uint64(t)] = nbr[base + np.uint64(kr - 1)]
+                            kr -= 1
+                            k -= 1
+                            dropped = 1
+                            break
+                nr[i] = kr
+                if MIRROR:
+                    # the nearer wall on each non-periodic axis (the rule every pass uses),
+                    # mirrored across if within the cutoff
+                    wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
+                    mask = 0
+                    if not P0 and abs(xi - wx) < hc:
+                        mask |= 1
+                    if not P1 and abs(yi - wy) < hc:
+                        mask |= 2
+                    if DIM == 3 and not P2 and abs(zi - wz) < hc:
+                        mask |= 4
+                    mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
+                    S = mask
+                    while S != 0:  # the nonempty subsets of mask
+                        k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
+                                       mz if S & 4 else zi, S << JBITS, i, base, k, kl, nbr,
+                                       cstart, gi, gf, prm, DIM, P0, P1, P2, False)
+                        S = (S - 1) & mask
+                nl[i] = min(k, kcap)
+                # a row that filled the region's room had its last entry overwritten by
+                # later candidates (so the count must stay below it), and dropping i must
+                # not make it fit: the count includes i
+                need[i] = k + dropped
+                if not full:
+                    if k + dropped >= kcap:
+                        full = True
+                        over += 1
+                    else:
+                        ptr += k
+        return over, wmax
 
     return search_pass
+
+
+SEARCH_ROWS = 256  # rows per chunk of the search (plan_regions)
+
+
+def region_chunk(n: int) -> int:
+    """Rows per chunk of the search: SEARCH_ROWS, fewer when that leaves fewer chunks than
+    MAX_REGIONS allows (the count depends on n only, never on the threads)."""
+    return max(SEARCH_ROWS, -(-int(n) // MAX_REGIONS))
+
+
+MAX_REGIONS = 4096
+
+
+REGION_PAD = 64  # spare entries per chunk of the search, beyond one in 8 (plan_regions)
+
+
+@jit
+def plan_regions(need, n, size, pad, reg):
+    """The search's chunk c (rows [c size, (c + 1) size)) writes its rows one after another
+    into nbr[reg[c]:reg[c + 1]]: room for the entries its rows needed at the last build
+    (need, moved with the particles by the sort), one in 8 more and pad + 1 (the counts
+    change little from one build to the next, and a chunk's sum less than any row's: at
+    1/16 the dam break's compressing lattice overflowed a chunk at most builds, at 1/8 at
+    none after the first); returns the entries in all (reg[-1]). A chunk that outgrows its
+    region makes the search plan them anew from the exact counts, which then fit (the one
+    entry: the search needs a free slot). With the rows of each chunk packed, the list
+    follows the mean row, not the longest."""
+    reg[0] = 0
+    for c in range(reg.size - 1):
+        t = 0
+        for i in range(c * size, min(n, (c + 1) * size)):
+            t += max(need[i], 0)
+        reg[c + 1] = reg[c] + t + t // 8 + max(pad, 0) + 1
+    return reg[reg.size - 1]
 
 
 @jit
@@ -449,9 +504,10 @@ def mirror_point(xj, yj, zj, S, wx, wy, wz, DIM):
 
 
 @inline
-def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho, lx,
-                    ly, lz, DIM, P0, P1, P2, KERNEL):
-    """The kernel sum over nbr[i, a:b] at (xi, yi, zi), the segment reordered in place
+def density_segment(base, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho,
+                    lx, ly, lz, DIM, P0, P1, P2, KERNEL):
+    """The kernel sum over the entries a:b of a row (from nbr[base] on: particle i's is
+    nbr[off[i]:]) at (xi, yi, zi), the segment reordered in place
     with its entries within h first (branch-free: swap entry k with slot c, advance c
     if inside h); returns (sum, how many are within h). With SCATTER each term is also
     added to rho[j] (the kernel is symmetric: a pair is computed once). Mirror code
@@ -461,10 +517,10 @@ def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, 
     acc = prm[L.ZERO]
     kc = kern_constants(prm)
     # unsigned indices: no wraparound test per load (as in scan_point)
-    iu = np.uint64(i)
+    row = np.uint64(base)
     c = np.uint64(a)
     for k in range(np.uint64(a), np.uint64(b)):
-        e = nbr[iu, k]
+        e = nbr[row + k]
         j = np.uint32(e & L.JMASK)
         xj = pos[0, j]
         yj = pos[1, j]
@@ -476,15 +532,15 @@ def density_segment(i, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, 
         acc += w
         if SCATTER:
             rho[j] += w
-        f = nbr[iu, c]
-        nbr[iu, c] = e
-        nbr[iu, k] = f
+        f = nbr[row + c]
+        nbr[row + c] = e
+        nbr[row + k] = f
         c += np.uint64(r2 < h2)
     return acc, np.int64(c - np.uint64(a))
 
 
 @jit
-def lower_partners(nbr, nn, n, i, out):
+def lower_partners(nbr, off, nn, n, i, out):
     """With half pairs: the particles j < i that list i among their entries closer than
     h (i's lower neighbours, which i's row does not hold) into out; returns how many.
     With i < 0 it counts every particle's lower neighbours into out[:n] instead.
@@ -495,7 +551,7 @@ def lower_partners(nbr, nn, n, i, out):
     m = 0
     for j in range(n if i < 0 else i):
         for k in range(nn[j]):
-            e = nbr[j, k]
+            e = nbr[off[j] + k]
             if i < 0:
                 out[e] += 1
             elif e == i:
@@ -580,7 +636,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     NC = NCOLOUR if HALF else 1
 
     @pjit
-    def list_density_pass(pos, vel, n, prm, nbr, nn, nr, ng, nl, rho, prs, pk, ref, plan):
+    def list_density_pass(pos, vel, n, prm, nbr, off, nn, nr, ng, nl, rho, prs, pk, ref, plan):
         """Also fills pk, the force pass's packed rows (pack_row; without `with_eos`
         the pressure slot is left for forces.pack_pressure). plan: chunk_plan's."""
         z = prm[L.ZERO]
@@ -602,16 +658,16 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
-                        acc, m = density_segment(i, 0, nr[i], False, HALF, xi, yi, zi, z,
-                                                 z, z, pos, nbr, prm, rho, lx, ly, lz, DIM, P0,
-                                                 P1, P2, PAPER16)
+                        acc, m = density_segment(off[i], 0, nr[i], False, HALF, xi, yi, zi,
+                                                 z, z, z, pos, nbr, prm, rho, lx, ly, lz, DIM,
+                                                 P0, P1, P2, PAPER16)
                         nn[i] = m
                         if MIRROR:
                             m = 0
                             if nl[i] > nr[i]:  # most particles are far from the walls
                                 wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i],
                                                       prm, DIM, P0, P1, P2)
-                                ga, m = density_segment(i, nr[i], nl[i], True, False, xi, yi,
+                                ga, m = density_segment(off[i], nr[i], nl[i], True, False, xi, yi,
                                                         zi, wx, wy, wz, pos, nbr, prm, rho, lx,
                                                         ly, lz, DIM, P0, P1, P2, PAPER16)
                                 acc += ga

@@ -10,11 +10,13 @@ share compiled (and cached) code.
 
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
-Particle i's row nbr[i, :nl[i]] holds every entry closer than the list cutoff
-(1 + kernel.skin) h at the last build: first the real particles (S = 0,
-nbr[i, :nr[i]]), then the wall ghosts (nbr[i, nr[i]:nl[i]]), so the loops over
-real neighbours carry no mirror code; each segment holds its entries closer than
-h first (nn[i] and ng[i] of them). Without periodic axes (half_pairs) the real
+The list is one flat array; particle i's row is nbr[off[i]:off[i] + nl[i]] (the
+rows packed one after another in chunks of the particle order, so the list follows
+the mean row and the passes read it as one stream: grid.plan_regions). The row
+holds every entry closer than the list cutoff (1 + kernel.skin) h at the last
+build: first the real particles (S = 0, its entries :nr[i]), then the wall ghosts
+(entries nr[i]:nl[i]), so the loops over real neighbours carry no mirror code;
+each segment holds its entries closer than h first (nn[i] and ng[i] of them). Without periodic axes (half_pairs) the real
 segment holds only the particles j > i: the search scans only the cells from
 i's on, and the density and force passes compute each pair once, by its lower
 index, for both. With periodic axes it holds every j other than i. i itself is

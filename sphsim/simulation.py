@@ -50,7 +50,8 @@ def check_size(sc: Scene) -> int:
         count += max(layer, e["max_particles"])
     item = np.dtype(sc["scene.precision"]).itemsize
     lat = lattice_neighbours(dim, sc["fluid.h_ratio"])
-    per = (5 * dim + 2) * item + 16 + 1 + 12 + 4 * (int(1.5 * lat) + 8) + 8  # Stepper arrays
+    # the Stepper's arrays (the neighbour list as if full rows of 1.5 lattice neighbours)
+    per = (5 * dim + 2) * item + 16 + 1 + 12 + 4 * (int(1.5 * lat) + 8) + 8 + 12
     need = count * per
     try:
         mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

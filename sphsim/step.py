@@ -34,6 +34,8 @@ from . import layout as L
 
 PHASES = ("grid", "density", "pressure", "pressure_force", "viscosity_force", "external", "update")
 FUSED_PHASES = ("grid", "density", "forces", "update")
+ROW_ROOM = 1.15  # the neighbour list is allocated with this much room over its rows ...
+ROW_SHRINK = 0.6  # ... and reallocated smaller when they fill less than this of it
 
 
 @functools.lru_cache(maxsize=None)
@@ -89,9 +91,12 @@ class Stepper:
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        # row i of nbr (layout.py): real particles nbr[i, :nr[i]] (with half pairs those
-        # after i; those closer than h first, nn[i]), then wall ghosts nbr[i, nr[i]:nl[i]]
-        # (closer than h first: ng[i])
+        # particle i's row of the neighbour list is nbr[off[i]:off[i + 1]] (layout.py):
+        # real particles in its entries :nr[i] (with half pairs those after i; those
+        # closer than h first, nn[i]), then wall ghosts nr[i]:nl[i] (closer than h first:
+        # ng[i]). The rows are packed chunk by chunk, the chunks' room planned from the
+        # counts of the last build (need, grid.plan_regions): the list follows the mean
+        # row, not the longest
         self.nn = np.zeros(cap, np.int32)
         self.nl = np.zeros(cap, np.int32)
         self.nr = np.zeros(cap, np.int32)
@@ -101,7 +106,16 @@ class Stepper:
         self.ref = np.zeros((dim, cap), dt)  # positions at the last list build
         self.stale = True  # the list must be rebuilt before the next density
         self.builds = 0  # list builds so far
-        self.nbr = np.zeros((cap, max(8, int(neighbours_hint))), np.int32)
+        hint = max(8, int(neighbours_hint))
+        # a first guess of a row (with half pairs about half the neighbours, plus room):
+        # a row that outgrows it is planned anew from its count at the first build
+        self.need_hint = hint // 2 + 4 if L.half_pairs(ch) else hint
+        self.need = np.full(cap, self.need_hint, np.int32)
+        self.off = np.zeros(cap, np.int64)
+        self.reg = np.zeros(grid.MAX_REGIONS + 1, np.int64)  # the search's chunks' regions
+        self.nbr = np.zeros(2 * cap, np.int32)  # allocated at the first build (_plan_rows)
+        self.replans = 0  # searches redone because a chunk outgrew its region
+        self.region_pad = grid.REGION_PAD  # (tests set 0 to make the regions tight)
         self.max_cells = max(2 * cap, 1024)
         self.cstart = np.zeros(self.max_cells + 1, np.int32)
         self.box = np.zeros((2, 3), dt)
@@ -134,11 +148,11 @@ class Stepper:
             scratch = self.pk[:, :dim].T
             grid.gather_vec(arr, self.perm, n, scratch)
             arr[:, :n] = scratch[:, :n]
-        if self.nbr.size < 2 * n:  # a list narrower than 2 (tests): room for the ids
-            self.nbr = np.zeros((self.capacity, 2), np.int32)
-        iscratch = self.nbr.reshape(-1)[: 2 * n].view(np.int64)
+        iscratch = self.nbr[: 2 * n].view(np.int64)  # (at least 2 capacity entries)
         grid.gather_int(self.ids, self.perm, n, iscratch)
         self.ids[:n] = iscratch
+        grid.gather_int(self.need, self.perm, n, self.cell)  # the counts move with them
+        self.need[:n] = self.cell[:n]
 
     def density(self, build: bool = True):
         """The density (and, in the production step, the pressure) over the neighbour
@@ -147,25 +161,42 @@ class Stepper:
             search = self.passes["search"]
             self.builds += 1
             self.stale = False
+            size = grid.region_chunk(self.n)
+            reg = self.reg[: -(-self.n // size) + 1]
             while True:
-                kmax, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
-                                     self.nbr, self.nl, self.nr, self.ref)
-                if kmax < self.nbr.shape[1]:  # full is too full: the pass needs one free slot
+                self._plan_rows(reg, size)
+                over, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
+                                     self.nbr, self.off, self.need, self.nl, self.nr, self.ref,
+                                     reg, size)
+                if over == 0:
                     grid.chunk_plan(self.n, reach, self.plan)
                     break
-                # more entries than the list holds (a compressed state): grow and redo
-                self.nbr = np.zeros((self.capacity, max(int(math.ceil(kmax * 1.1)), kmax + 8)),
-                                    np.int32)
-        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.nn, self.nr,
-                               self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
+                # a chunk outgrew its region (a compressed state, a first guess too small):
+                # need now holds every row's count; plan the regions from it and redo
+                self.replans += 1
+        self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.off, self.nn,
+                               self.nr, self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
                                self.plan)
+
+    def _plan_rows(self, reg, size):
+        """Lay the search's chunks out for a build (grid.plan_regions); the list is
+        reallocated only when they outgrow it or fill less than ROW_SHRINK of it (then with
+        ROW_ROOM spare). One more entry at its end takes an overflowed chunk's writes."""
+        total = int(grid.plan_regions(self.need, self.n, size, self.region_pad, reg)) + 1
+        have = self.nbr.size
+        if total > have or (total < ROW_SHRINK * have and have > 2 * self.capacity):
+            self.nbr = np.zeros(max(int(total * ROW_ROOM), 2 * self.capacity), np.int32)
+
+    def row(self, i: int) -> np.ndarray:
+        """Particle i's entries at the last build (a view: nbr[off[i]:off[i] + nl[i]])."""
+        return self.nbr[self.off[i]: self.off[i] + self.nl[i]]
 
     def forces(self):
         """Pressure, viscosity and gravity accelerations (production step); returns the
         maxima of |a|^2 and |v|^2 for the time step."""
         n = self.n  # (the density pass has packed the rows)
         return self.passes["forces"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                     self.nbr, self.nn, self.nr, self.ng, self.prm,
+                                     self.nbr, self.off, self.nn, self.nr, self.ng, self.prm,
                                      self.acc_rows, self.ref, self.plan, self.tmax)
 
     def update(self, dt) -> int:
@@ -195,11 +226,11 @@ class Stepper:
         """Particle i's entries closer than h at the last density: i itself, with half
         pairs the particles before it that list it (layout.py), and the first entries of
         its real and ghost segments."""
-        r = self.nbr[i]
+        r = self.row(i)
         lower = np.array([i], np.int32)
         if L.half_pairs(self.ch):
             out = np.zeros(max(self.n, 1), np.int32)
-            m = grid.lower_partners(self.nbr, self.nn, self.n, i, out)
+            m = grid.lower_partners(self.nbr, self.off, self.nn, self.n, i, out)
             lower = np.concatenate([out[:m], lower])
         return np.concatenate([lower, r[: self.nn[i]],
                                r[self.nr[i]: self.nr[i] + self.ng[i]]])
@@ -210,7 +241,7 @@ class Stepper:
         counts = 1 + self.nn[:n] + (self.ng[:n] if self.ch.mirror else 0)
         if L.half_pairs(self.ch):
             lower = np.zeros(max(n, 1), np.int64)
-            grid.lower_partners(self.nbr, self.nn, n, -1, lower)
+            grid.lower_partners(self.nbr, self.off, self.nn, n, -1, lower)
             counts = counts + lower[:n]
         return counts
 
@@ -262,13 +293,13 @@ class Stepper:
         t3 = clock()
         forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
         self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.nn, self.nr, self.ng, prm, self.acc_rows,
-                                      self.ref, self.plan, self.tmax)
+                                      self.nbr, self.off, self.nn, self.nr, self.ng, prm,
+                                      self.acc_rows, self.ref, self.plan, self.tmax)
         t4 = clock()
         visc = self.passes.get("viscosity_force")
         if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.nn,
-                 self.nr, self.ng, prm, self.acc_rows, self.ref, self.plan, self.tmax)
+            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.off,
+                 self.nn, self.nr, self.ng, prm, self.acc_rows, self.ref, self.plan, self.tmax)
         t5 = clock()
         amax2, vmax2 = forces.external_pass(self.acc_rows, self.vel, n, prm)
         dt = dt_rule(float(amax2), float(vmax2))
@@ -293,6 +324,7 @@ class Stepper:
         self.pos[:, s] = pos[:, :k]
         self.vel[:, s] = vel[:, :k]
         self.ids[s] = np.arange(first_id, first_id + k)
+        self.need[s] = self.need_hint
         self.n += k
         if k:
             self.stale = True
@@ -300,5 +332,5 @@ class Stepper:
 
     def bytes_allocated(self) -> int:
         arrays = [self.pos, self.vel, self.ids, self.acc_rows, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng,
-                  self.ref, self.nbr, self.cstart]
+                  self.ref, self.nbr, self.off, self.need, self.reg, self.cstart]
         return int(sum(a.nbytes for a in arrays))

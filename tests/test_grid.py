@@ -123,10 +123,9 @@ def check_against_brute_force(sim, points, mirror=False):
         entries = s.neighbours(i).astype(np.int64)
         got = [(int(e & L.JMASK), int(e >> L.JBITS)) for e in entries]
         assert len(got) == len(set(got)), f"particle {i}: duplicate neighbour entries {got}"
-        assert s.nl[i] <= s.nbr.shape[1]
         # the row's layout (layout.py): real particles (with half pairs those after i;
         # with periodic axes every one but i), then ghosts
-        row = s.nbr[i, : s.nl[i]].astype(np.int64)
+        row = s.row(i).astype(np.int64)
         assert s.nn[i] <= s.nr[i] <= s.nl[i]
         assert all(row[: s.nr[i]] >> L.JBITS == 0) and all(row[s.nr[i]:] >> L.JBITS != 0)
         if any(periodic):
@@ -140,7 +139,11 @@ def check_against_brute_force(sim, points, mirror=False):
         # float64 sums of <= a few hundred positive terms, grouped differently: 1e-12
         assert s.rho[i] == pytest.approx(m * wsum[i], rel=1e-12), f"density of particle {i}"
     if not mirror:
-        assert all(e >> L.JBITS == 0 for i in range(n) for e in s.nbr[i, : s.nl[i]])
+        assert all(e >> L.JBITS == 0 for i in range(n) for e in s.row(i))
+    # the rows lie inside the list (its last entry is the search's spare) and apart
+    spans = sorted((int(s.off[i]), int(s.off[i]) + int(s.nl[i])) for i in range(n))
+    assert all(a >= 0 and b <= s.nbr.size - 1 for a, b in spans)
+    assert all(b0 <= a1 for (_, b0), (a1, _) in zip(spans, spans[1:]))
 
 
 @st.composite
@@ -217,31 +220,65 @@ def test_a_sparse_spread_over_a_large_box_coarsens_the_grid():
     assert sim.stepper.gi[3] <= sim.stepper.max_cells
 
 
-@pytest.mark.parametrize("width", [1, 2, 3, 5, 8])
-def test_a_neighbour_list_too_short_grows_and_stays_exact(width):
-    # a dense cluster overflows a short list: the pass must grow it and redo, and a
-    # count that exactly fills the list must not be corrupted by later candidates
-    rng = np.random.default_rng(width)
+@pytest.mark.parametrize("guess", [0, 1, 2, 3, 5, 8])
+def test_rows_planned_too_small_are_planned_anew_and_stay_exact(guess):
+    # a dense cluster outgrows a first guess of its rows: the search must plan the
+    # regions anew from the counts it found, redo, and give the exact lists
+    rng = np.random.default_rng(guess)
     pts = np.concatenate([rng.uniform(0.4, 0.6, (30, 3)), rng.uniform(0.0, 1.0, (30, 3))])
     sim = stepper_with(pts, 0.2, [0, 0, 0], [1, 1, 1])
     s = sim.stepper
-    s.nbr = np.zeros((s.capacity, width), np.int32)
+    s.need[:] = guess
+    s.region_pad = 0
     check_against_brute_force(sim, pts)
+    # the one region (60 rows) had room for 60 guess + 60 guess // 8 + 1 entries: the
+    # search was redone exactly when some row did not fit there
+    room = 60 * guess + 60 * guess // 8 + 1
+    nl, need = s.nl[:60].astype(int), s.need[:60].astype(int)
+    assert s.replans == int(np.max(np.cumsum(nl) - nl + need) >= room)
+    assert guess > 2 or s.replans == 1
 
 
-@pytest.mark.parametrize("count", range(1, 14))
-def test_a_list_filled_exactly_holds_only_neighbours(count):
-    # particle 0 has exactly `count` neighbours (itself included or not), then more
-    # candidates outside h in the same cells; try list widths around the count
+def search_in_one_region(s, room):
+    """Run the search over the (already sorted) particles with one chunk of `room`
+    entries. Returns (chunks that overflowed, [row per particle], need)."""
+    n = s.n
+    nbr = np.full(room + 1, -1, np.int32)
+    reg = np.array([0, room], np.int64)
+    need = np.zeros(s.capacity, np.int32)
+    over, _ = s.passes["search"](s.pos, n, s.cstart, s.gi, s.gf, s.prm, nbr, s.off, need,
+                                 s.nl, s.nr, s.ref, reg, max(n, 1))
+    rows = [nbr[s.off[i]: s.off[i] + s.nl[i]].tolist() for i in range(n)]
+    return int(over), rows, need[:n].copy()
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("count", [1, 2, 5, 13])
+def test_a_region_filled_exactly_holds_only_neighbours(count, periodic):
+    # particle 0 has `count` neighbours, then more candidates outside h in the same cells;
+    # a region with room for every row passes them unchanged, however tight, and one
+    # entry less overflows (a row that fills the room had its last entry overwritten by
+    # later candidates), with every row's count still exact
     pts = [[0.5, 0.5, 0.5]] + [[0.5 + 0.01 * k, 0.5, 0.5] for k in range(1, count)]
     pts += [[0.5 + 0.15 * math.cos(t), 0.5 + 0.15 * math.sin(t), 0.5] for t in np.linspace(0, 6, 12)]
     pts = np.array(pts)
-    for width in (count - 1, count, count + 1):
-        if width < 1:
-            continue
-        sim = stepper_with(pts, 0.1, [0, 0, 0], [1, 1, 1])
-        sim.stepper.nbr = np.zeros((sim.stepper.capacity, width), np.int32)
-        check_against_brute_force(sim, pts)
+    sim = stepper_with(pts, 0.1, [0, 0, 0], [1, 1, 1], walls="mirror" if periodic else "reflect",
+                       periodic=[periodic] * 3)
+    s = sim.stepper
+    s.build_grid()
+    over, ref, need = search_in_one_region(s, 4096)
+    assert over == 0
+    # with periodic axes a row counts i itself, which the search takes out of it
+    assert np.array_equal(need, [len(r) + (1 if periodic else 0) for r in ref])
+    starts = np.cumsum([0] + [len(r) for r in ref])[:-1]
+    tight = int(max(starts + need))  # the room every row needs: one more than it fills
+    for room in range(max(tight - 3, 1), tight + 3):
+        over, rows, got = search_in_one_region(s, room)
+        assert np.array_equal(got, need), f"room {room}: counts"
+        if room > tight:
+            assert over == 0 and rows == ref, f"room {room}"
+        else:
+            assert over == 1, f"room {room}: the overflow went unseen"
 
 
 # -- periodic axes: minimum image ----------------------------------------------------------------
@@ -266,7 +303,11 @@ def test_periodic_rows_that_overflow_by_the_particle_itself_are_regrown():
                     for k in order])
     sim = stepper_with(pts, 0.25, [-0.75, 0.0, 1.25], [0.5, 1.0, 2.25], walls="mirror",
                        periodic=[True, True, True])
+    s = sim.stepper
+    s.need[:] = 1  # every row outgrows its first guess
+    s.region_pad = 0
     check_against_brute_force(sim, pts)
+    assert s.replans == 1
 
 
 def test_periodic_neighbours_across_the_seam():
