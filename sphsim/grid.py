@@ -24,7 +24,9 @@ import numpy as np
 from numba import prange
 
 from . import layout as L
+from . import simd
 from .jit import inline, jit, pjit
+from .simd import LANES, scan16_2d, scan16_3d
 from .eos import pressure
 
 NCHUNK = 64  # fixed chunking of the parallel bounding-box reduction (thread-count independent)
@@ -253,19 +255,20 @@ def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
 
 @jit
 def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2,
-               UPPER):
+               UPPER, VEC):
     """Append to row i of nbr (the entries from nbr[base] on) every particle j closer
     than the list cutoff to the point (px, py, pz) (the minimum image on periodic axes),
     as j | tag, from slot k on; returns the new count (which may pass the row's end: then
-    kl, the row's last slot, is overwritten and the caller grows the rows). Only the cells within the
-    cutoff are visited: whole layers and rows are culled by their distance, and
-    the cells of a row along x within the remaining distance are one contiguous
+    kl, the row's last slot, is overwritten and the caller grows the rows). Only the cells
+    within the cutoff are visited: whole layers and rows are culled by their distance,
+    and the cells of a row along x within the remaining distance are one contiguous
     range of the sorted order. The point may lie outside the grid (a particle's
     mirror image across a wall): cells are clipped to the grid. With UPPER (no
     periodic axes; the point is particle i) only the particles j > i: the cells are
     visited in the order of their index, so the layers and rows of cells below i's
     are skipped and the rest of the scan starts after i, and the row comes out
-    ascending."""
+    ascending. With VEC (no periodic axes, an AVX-512 CPU) the candidates of a row are
+    tested sixteen at a time (simd.py) while the row has room for a whole block."""
     nx, ny, nz = gi[0], gi[1], gi[2]
     hc2 = prm[L.HC2]
     lx = prm[L.DHI] - prm[L.DLO]  # periodic lengths in the solver's precision
@@ -341,7 +344,17 @@ def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
                     e = cstart[row + xb + 1]
                 # unsigned indices: a signed one gets numba's negative-index wraparound
                 # test per load, which cost a fifth of the search (benchmarks/PERF_LOG.md)
-                for j in range(max(np.uint64(s), jmin), np.uint64(e)):
+                j0 = max(np.uint64(s), jmin)
+                end = np.uint64(e)
+                if VEC:
+                    while j0 < end and k + LANES <= kl:
+                        at = base + np.uint64(k)
+                        if DIM == 3:
+                            k += scan16_3d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
+                        else:
+                            k += scan16_2d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
+                        j0 += np.uint64(LANES)
+                for j in range(j0, end):
                     dx = px - pos[0, j]
                     dy = py - pos[1, j]
                     dz = pz - pos[2, j] if DIM == 3 else dx - dx
@@ -372,6 +385,7 @@ def build_search_pass(ch: L.Choices):
     MIRROR = ch.mirror
     JBITS = L.JBITS
     HALF = L.half_pairs(ch)
+    VEC = simd.AVAILABLE and not (P0 or P1 or P2)  # (the minimum image is scalar only)
 
     @pjit
     def search_pass(pos, n, cstart, gi, gf, prm, nbr, off, need, nl, nr, ref, reg, size):
@@ -407,7 +421,7 @@ def build_search_pass(ch: L.Choices):
                     ref[2, i] = zi
                 # with half pairs the particles j > i (ascending), else all but i itself
                 k = scan_point(pos, xi, yi, zi, 0, i, base, 0, kl, nbr, cstart, gi, gf, prm, DIM,
-                               P0, P1, P2, HALF)
+                               P0, P1, P2, HALF, VEC)
                 kr = min(k, kcap)
                 dropped = 0  # i itself, taken out of a row that held it
                 if HALF:
@@ -438,7 +452,7 @@ def build_search_pass(ch: L.Choices):
                     while S != 0:  # the nonempty subsets of mask
                         k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
                                        mz if S & 4 else zi, S << JBITS, i, base, k, kl, nbr,
-                                       cstart, gi, gf, prm, DIM, P0, P1, P2, False)
+                                       cstart, gi, gf, prm, DIM, P0, P1, P2, False, VEC)
                         S = (S - 1) & mask
                 nl[i] = min(k, kcap)
                 # a row that filled the region's room had its last entry overwritten by

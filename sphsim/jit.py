@@ -21,7 +21,7 @@ from numba import njit
 
 # the modules that hold jitted code or the constants it is compiled with
 KERNEL_MODULES = ("jit.py", "layout.py", "kernels.py", "grid.py", "eos.py", "forces.py",
-                  "integrator.py", "step.py")
+                  "integrator.py", "step.py", "simd.py")
 
 
 def cache_dir() -> str:

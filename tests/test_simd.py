@@ -1,0 +1,82 @@
+"""The vectorised candidate test of the neighbour search (simd.py) against numpy, and
+the search with it against the search without it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+from conftest import toml_text
+from sphsim import grid, simd
+from sphsim import layout as L
+from sphsim.scene import parse_scene
+from sphsim.simulation import Simulation
+
+pytestmark = pytest.mark.skipif(not simd.AVAILABLE, reason="the CPU has no AVX-512")
+
+
+@njit
+def scan_run(pos, s, e, p, hc2, tag, out, dim):
+    """The search's use of it: blocks of 16 from s while they fit, packed one after another."""
+    k = 0
+    j = np.uint64(s)
+    while j < np.uint64(e):
+        if dim == 3:
+            k += simd.scan16_3d(pos, j, np.uint64(e), p[0], p[1], p[2], hc2, out, np.uint64(k),
+                                tag)
+        else:
+            k += simd.scan16_2d(pos, j, np.uint64(e), p[0], p[1], p[1], hc2, out, np.uint64(k),
+                                tag)
+        j += np.uint64(16)
+    return k
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_packed_candidates_are_those_within_the_cutoff_in_order(dim, dtype):
+    rng = np.random.default_rng(dim)
+    n = 300
+    pos = rng.uniform(0.0, 1.0, (dim, n)).astype(dtype)
+    p = rng.uniform(0.0, 1.0, dim).astype(dtype)
+    hc2 = dtype(0.35 ** 2)
+    tag = 5 << L.JBITS
+    for s, e in [(0, n), (7, 8), (3, 19), (16, 48), (40, 40), (250, 300), (1, 296)]:
+        out = np.full(n + 16, -1, np.int32)
+        k = scan_run(pos, s, e, p, hc2, tag, out, dim)
+        r2 = ((p[:, None].astype(float) - pos[:, s:e].astype(float)) ** 2).sum(0)
+        # (no candidate this near the cutoff, where the order of the sums could decide)
+        assert not np.any(np.abs(r2 / float(hc2) - 1) < 1e-4)
+        want = np.arange(s, e)[r2 < hc2]
+        assert k == want.size, (s, e)
+        assert np.array_equal(out[:k], (want | tag).astype(np.int32)), (s, e)
+
+
+def test_the_search_lists_the_same_entries_with_and_without_it(monkeypatch):
+    # a dam break in motion, mirror walls: every row equal, entry for entry
+    tables = {"scene": {"dim": 3},
+              "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
+              "fluid": {"spacing": 0.05, "h": 0.1}, "time": {"duration": 1.0},
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+    sim = Simulation(parse_scene(toml_text(tables), "simd-test.toml"))
+    sim.run(max_steps=120)
+    s = sim.stepper
+    s.build_grid()
+    rows = {}
+    for vec in (True, False):
+        monkeypatch.setattr(simd, "AVAILABLE", vec)
+        search = grid.build_search_pass(s.ch)
+        size = grid.region_chunk(s.n)
+        reg = np.zeros(-(-s.n // size) + 1, np.int64)
+        need = np.full(s.capacity, 64, np.int32)
+        grid.plan_regions(need, s.n, size, 64, reg)
+        nbr = np.zeros(int(reg[-1]) + 1, np.int32)
+        over, reach = search(s.pos, s.n, s.cstart, s.gi, s.gf, s.prm, nbr, s.off, need, s.nl,
+                             s.nr, s.ref, reg, size)
+        assert over == 0
+        rows[vec] = ([nbr[s.off[i]: s.off[i] + s.nl[i]].copy() for i in range(s.n)],
+                     s.nr[:s.n].copy())
+    assert all(np.array_equal(a, b) for a, b in zip(rows[True][0], rows[False][0]))
+    assert np.array_equal(rows[True][1], rows[False][1])
+    assert sum(r.size for r in rows[True][0]) > 10 * s.n  # the rows are not trivially empty
+    assert any((r >> L.JBITS).any() for r in rows[True][0])  # with ghost entries
