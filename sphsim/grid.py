@@ -80,7 +80,10 @@ def plan_grid(box, dim, cmin, max_cells, periodic, dlo, dhi, reach, gi, gf):
         gf[a] = lo
         gf[6 + a] = dhi[a] - dlo[a]
         gi[a] = na
-        gf[3 + a] = na / ext if ext > 0 else 0.0
+        # cells at least cmin wide: a box thinner than one cell gets one of cmin, not of
+        # its own width (a width of 1e-190 m made the search's cell ranges overflow int64
+        # and skip every candidate)
+        gf[3 + a] = na / max(ext, na * cmin)
         ncell *= na
     # too many cells (a thin spread of particles over a large box): coarsen
     while ncell > max_cells:

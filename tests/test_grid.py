@@ -281,6 +281,17 @@ def test_a_region_filled_exactly_holds_only_neighbours(count, periodic):
             assert over == 1, f"room {room}: the overflow went unseen"
 
 
+def test_a_box_far_thinner_than_a_cell_keeps_its_pairs():
+    # found by hypothesis: two particles 1e-192 m apart along y made the cells along y
+    # 1e-192 m wide, and the search's cell range (cutoff / cell width) overflowed int64,
+    # so particle 0 lost its neighbour; the cells are now at least the cutoff wide
+    for pts in ([[0.0, 0.0], [0.0, 9.29563441e-193]], [[0.5, 0.5, 0.5], [0.5, 0.5, 0.5 + 1e-30]]):
+        pts = np.array(pts)
+        sim = stepper_with(pts, 0.05, [0.0] * pts.shape[1], [1.0] * pts.shape[1])
+        check_against_brute_force(sim, pts)
+        assert sim.stepper.nn[0] == 1
+
+
 # -- periodic axes: minimum image ----------------------------------------------------------------
 
 
