@@ -144,6 +144,14 @@ class Writer:
         for name, ds in self._parts.items():
             if ds.compression == "gzip" and ds.shuffle and ds.chunks:
                 self._gzip[name] = _deflate(int(ds.compression_opts))
+        # what a frame asks of its datasets, read once: each h5py property read is a call
+        # into HDF5 (some 30 per frame were a tenth of a frame's time)
+        self._rows = {name: (ds.chunks[0] if ds.chunks else 0) for name, ds in self._parts.items()}
+        self._dtypes = {name: ds.dtype for name, ds in self._parts.items()}
+        self._tails = {name: ds.shape[1:] for name, ds in self._parts.items()}
+        fr = self._frames
+        self._k = k = fr["time"].shape[0]  # frames in the file, and where the next one's rows go
+        self._off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
 
     # -- opening ------------------------------------------------------------
     @classmethod
@@ -278,25 +286,24 @@ class Writer:
             self._wall0 = _time.perf_counter() - self._resumed_wall
         try:
             n = sim.n
-            parts, fr = self._parts, self._frames
-            k = fr["time"].shape[0]
-            off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
-            data = {name: np.ascontiguousarray(sim.field(name), dtype=parts[name].dtype)
+            parts, fr, rows = self._parts, self._frames, self._rows
+            k, off = self._k, self._off
+            data = {name: np.ascontiguousarray(sim.field(name), dtype=self._dtypes[name])
                     for name in self.fields}
             # whole chunks: compressed in threads, written as they are
             direct = [name for name in self._gzip
-                      if n and off % parts[name].chunks[0] == 0 and n % parts[name].chunks[0] == 0]
+                      if n and off % rows[name] == 0 and n % rows[name] == 0]
             packed = dict(zip(direct, _pool().map(
-                lambda name: deflate_chunks(data[name], parts[name].chunks[0], self._gzip[name]),
+                lambda name: deflate_chunks(data[name], rows[name], self._gzip[name]),
                 direct)))
             for name in self.fields:
                 ds = parts[name]
-                ds.resize((off + n,) + ds.shape[1:])
+                tail = self._tails[name]
+                ds.resize((off + n,) + tail)
                 if name in packed:
-                    rows = ds.chunks[0]
-                    tail = (0,) * (ds.ndim - 1)
+                    at = (0,) * len(tail)
                     for c, chunk in enumerate(packed[name]):
-                        ds.id.write_direct_chunk((off + c * rows,) + tail, chunk)
+                        ds.id.write_direct_chunk((off + c * rows[name],) + at, chunk)
                 else:
                     ds[off:off + n] = data[name]
                 ds.flush()
@@ -306,6 +313,7 @@ class Writer:
                 ds.resize((k + 1,))
                 ds[k] = val
                 ds.flush()
+            self._k, self._off = k + 1, off + n
             if failed:
                 self.set_status("unstable", sim.unstable["message"], step=sim.steps, time=sim.time,
                                 failed_frame=k)
