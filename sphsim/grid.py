@@ -521,12 +521,15 @@ def mirror_point(xj, yj, zj, S, wx, wy, wz, DIM):
 
 
 @inline
-def density_segment(base, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho,
+def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nbr, prm, rho,
                     lx, ly, lz, DIM, P0, P1, P2, KERNEL):
     """The kernel sum over the entries a:b of a row (from nbr[base] on: particle i's is
-    nbr[off[i]:]) at (xi, yi, zi), the segment reordered in place
-    with its entries within h first (branch-free: swap entry k with slot c, advance c
-    if inside h); returns (sum, how many are within h). With SCATTER each term is also
+    nbr[off[i]:]) at (xi, yi, zi), the segment reordered in place with its entries within
+    h first (branch-free: swap entry k with slot c, advance c if inside h); returns (sum,
+    how many are within h). Entries a:m were within h at the last density (after a build:
+    all of them), m:b were not: most of those still are not, so their kernel (and its
+    scatter) is computed only when they have come within h, a branch that rarely turns
+    (the others without one: most of them are inside). With SCATTER each term is also
     added to rho[j] (the kernel is symmetric: a pair is computed once). Mirror code
     only in the ghost segment (GHOSTS; like the other choices, a constant at each call
     site)."""
@@ -545,10 +548,11 @@ def density_segment(base, a, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos, nb
         if GHOSTS:
             xj, yj, zj = mirror_point(xj, yj, zj, e >> L.JBITS, wx, wy, wz, DIM)
         dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
-        w = kern(r2, kc, KERNEL)
-        acc += w
-        if SCATTER:
-            rho[j] += w
+        if k < np.uint64(m) or r2 < h2:
+            w = kern(r2, kc, KERNEL)
+            acc += w
+            if SCATTER:
+                rho[j] += w
         f = nbr[row + c]
         nbr[row + c] = e
         nbr[row + k] = f
@@ -675,18 +679,22 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
-                        acc, m = density_segment(off[i], 0, nr[i], False, HALF, xi, yi, zi,
-                                                 z, z, z, pos, nbr, prm, rho, lx, ly, lz, DIM,
-                                                 P0, P1, P2, PAPER16)
+                        # nn[i], ng[i]: the entries within h at the last density (the
+                        # search sets them to the whole segments)
+                        acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
+                                                 HALF, xi, yi, zi, z, z, z, pos, nbr, prm, rho,
+                                                 lx, ly, lz, DIM, P0, P1, P2, PAPER16)
                         nn[i] = m
                         if MIRROR:
                             m = 0
                             if nl[i] > nr[i]:  # most particles are far from the walls
                                 wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i],
                                                       prm, DIM, P0, P1, P2)
-                                ga, m = density_segment(off[i], nr[i], nl[i], True, False, xi, yi,
-                                                        zi, wx, wy, wz, pos, nbr, prm, rho, lx,
-                                                        ly, lz, DIM, P0, P1, P2, PAPER16)
+                                ga, m = density_segment(off[i], nr[i],
+                                                        min(nr[i] + ng[i], nl[i]), nl[i], True,
+                                                        False, xi, yi, zi, wx, wy, wz, pos, nbr,
+                                                        prm, rho, lx, ly, lz, DIM, P0, P1, P2,
+                                                        PAPER16)
                                 acc += ga
                             ng[i] = m
                         if HALF:

@@ -170,6 +170,10 @@ class Stepper:
                                      reg, size)
                 if over == 0:
                     grid.chunk_plan(self.n, reach, self.plan)
+                    # the new rows are not partitioned: the density tests every entry
+                    n = self.n
+                    self.nn[:n] = self.nr[:n]
+                    np.subtract(self.nl[:n], self.nr[:n], out=self.ng[:n])
                     break
                 # a chunk outgrew its region (a compressed state, a first guess too small):
                 # need now holds every row's count; plan the regions from it and redo
