@@ -53,6 +53,11 @@ def _declare(module, name, ret, args):
 
 def _scan16_codegen(dim):
     def codegen(context, builder, signature, args):
+        if not AVAILABLE:
+            # never called there (the search's VEC is False), but compiled all the same
+            # (scan_point takes VEC as an argument): no x86-only intrinsic in the code,
+            # which would not compile on another CPU
+            return ir.Constant(_i64, 0)
         pos_t, nbr_t = signature.args[0], signature.args[7]
         posa = context.make_array(pos_t)(context, builder, args[0])
         nba = context.make_array(nbr_t)(context, builder, args[7])

@@ -13,7 +13,7 @@ from sphsim import layout as L
 from sphsim.scene import parse_scene
 from sphsim.simulation import Simulation
 
-pytestmark = pytest.mark.skipif(not simd.AVAILABLE, reason="the CPU has no AVX-512")
+needs_avx512 = pytest.mark.skipif(not simd.AVAILABLE, reason="the CPU has no AVX-512")
 
 
 @njit
@@ -32,6 +32,7 @@ def scan_run(pos, s, e, p, hc2, tag, out, dim):
     return k
 
 
+@needs_avx512
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("dim", [2, 3])
 def test_the_packed_candidates_are_those_within_the_cutoff_in_order(dim, dtype):
@@ -52,6 +53,7 @@ def test_the_packed_candidates_are_those_within_the_cutoff_in_order(dim, dtype):
         assert np.array_equal(out[:k], (want | tag).astype(np.int32)), (s, e)
 
 
+@needs_avx512
 def test_the_search_lists_the_same_entries_with_and_without_it(monkeypatch):
     # a dam break in motion, mirror walls: every row equal, entry for entry
     tables = {"scene": {"dim": 3},
@@ -80,3 +82,20 @@ def test_the_search_lists_the_same_entries_with_and_without_it(monkeypatch):
     assert np.array_equal(rows[True][1], rows[False][1])
     assert sum(r.size for r in rows[True][0]) > 10 * s.n  # the rows are not trivially empty
     assert any((r >> L.JBITS).any() for r in rows[True][0])  # with ghost entries
+
+
+def test_without_avx512_the_code_holds_no_x86_only_instruction(monkeypatch):
+    # on another CPU the search never calls it, but compiles it: the code must not name
+    # the AVX-512 compress (LLVM could not select it there)
+    monkeypatch.setattr(simd, "AVAILABLE", False)
+
+    @njit
+    def call(pos, out):
+        return simd.scan16_3d(pos, np.uint64(0), np.uint64(4), pos[0, 0], pos[1, 0], pos[2, 0],
+                              1.0, out, np.uint64(0), 0)
+
+    pos = np.zeros((3, 4))
+    out = np.zeros(20, np.int32)
+    assert call(pos, out) == 0
+    ir = "".join(call.inspect_llvm().values())
+    assert "llvm.x86.avx512" not in ir and "mask.compress" not in ir
