@@ -262,7 +262,7 @@ def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
     """Append to row i of nbr (the entries from nbr[base] on) every particle j closer
     than the list cutoff to the point (px, py, pz) (the minimum image on periodic axes),
     as j | tag, from slot k on; returns the new count (which may pass the row's end: then
-    kl, the row's last slot, is overwritten and the caller grows the rows). Only the cells
+    kl, the row's last slot, is overwritten and the caller plans the rows anew). Only the cells
     within the cutoff are visited: whole layers and rows are culled by their distance,
     and the cells of a row along x within the remaining distance are one contiguous
     range of the sorted order. The point may lie outside the grid (a particle's

@@ -91,7 +91,7 @@ class Stepper:
         self.flags = np.zeros(cap, np.uint8)
         self.cell = np.zeros(cap, np.int32)
         self.perm = np.zeros(cap, np.int32)
-        # particle i's row of the neighbour list is nbr[off[i]:off[i + 1]] (layout.py):
+        # particle i's row of the neighbour list is nbr[off[i]:off[i] + nl[i]] (layout.py):
         # real particles in its entries :nr[i] (with half pairs those after i; those
         # closer than h first, nn[i]), then wall ghosts nr[i]:nl[i] (closer than h first:
         # ng[i]). The rows are packed chunk by chunk, the chunks' room planned from the
