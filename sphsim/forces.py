@@ -73,10 +73,9 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
                   wx, wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
                   MUELLER, MORRIS, GRADK, MORRISK):
     """The acceleration of particle i from the entries a:b of its row (nbr[base:], base =
-    off[i]); with SCATTER each
-    pair's term is also subtracted from acc[j] (every term is antisymmetric in i, j,
-    so a pair is computed once). Mirror code only in the ghost segment (GHOSTS; like the
-    other choices, a constant at each call site)."""
+    off[i]); with SCATTER each pair's term is also subtracted from acc[j] (every term is
+    antisymmetric in i, j, so a pair is computed once). Mirror code only in the ghost
+    segment (GHOSTS; like the other choices, a constant at each call site)."""
     z = prm[L.ZERO]
     h = prm[L.H]
     m = prm[L.MASS]

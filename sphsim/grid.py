@@ -474,15 +474,13 @@ def build_search_pass(ch: L.Choices):
 
 
 SEARCH_ROWS = 256  # rows per chunk of the search (plan_regions)
+MAX_REGIONS = 4096  # the most chunks (Stepper.reg holds their bounds)
 
 
 def region_chunk(n: int) -> int:
-    """Rows per chunk of the search: SEARCH_ROWS, fewer when that leaves fewer chunks than
-    MAX_REGIONS allows (the count depends on n only, never on the threads)."""
+    """Rows per chunk of the search: SEARCH_ROWS, more when n needs more than MAX_REGIONS
+    chunks of that (the count depends on n only, never on the threads)."""
     return max(SEARCH_ROWS, -(-int(n) // MAX_REGIONS))
-
-
-MAX_REGIONS = 4096
 
 
 REGION_PAD = 64  # spare entries per chunk of the search, beyond one in 8 (plan_regions)
@@ -641,9 +639,10 @@ def finished_range(t, NC, size, nchunk, n):
 
 def build_list_density_pass(ch: L.Choices, with_eos: bool):
     """The density between list builds: the same sum over the kept list (entries
-    beyond h add exactly zero), reordering the real and the ghost segments of each
-    row (layout.py) in place so that the entries now closer than h come first (nn[i]
-    and ng[i] of them) for the force pass. Without periodic axes (layout.half_pairs)
+    beyond h add nothing; Wendland C2's at most ~1e-29, the rounding of q = 1),
+    reordering the real and the ghost segments of each row (layout.py) in place so that
+    the entries now closer than h come first (nn[i] and ng[i] of them) for the force
+    pass. Without periodic axes (layout.half_pairs)
     a row holds the particles after i, and each pair's term is added to both
     (chunk_plan). With `with_eos` the pressure is computed in the same pass."""
     DIM = ch.dim
@@ -679,8 +678,8 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
-                        # nn[i], ng[i]: the entries within h at the last density (the
-                        # search sets them to the whole segments)
+                        # nn[i], ng[i]: the entries within h at the last density (after a
+                        # build the whole segments: Stepper.density)
                         acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
                                                  HALF, xi, yi, zi, z, z, z, pos, nbr, prm, rho,
                                                  lx, ly, lz, DIM, P0, P1, P2, PAPER16)

@@ -16,13 +16,13 @@ the mean row and the passes read it as one stream: grid.plan_regions). The row
 holds every entry closer than the list cutoff (1 + kernel.skin) h at the last
 build: first the real particles (S = 0, its entries :nr[i]), then the wall ghosts
 (entries nr[i]:nl[i]), so the loops over real neighbours carry no mirror code;
-each segment holds its entries closer than h first (nn[i] and ng[i] of them). Without periodic axes (half_pairs) the real
-segment holds only the particles j > i: the search scans only the cells from
-i's on, and the density and force passes compute each pair once, by its lower
-index, for both. With periodic axes it holds every j other than i. i itself is
-never listed (the density adds its own term). The nearest wall on an axis is
-the nearer of the two (the same rule in every pass), mirrored across when
-within the cutoff.
+each segment holds its entries closer than h first (nn[i] and ng[i] of them).
+Without periodic axes (half_pairs) the real segment holds only the particles j > i:
+the search scans only the cells from i's on, and the density and force passes
+compute each pair once, by its lower index, for both. With periodic axes it holds
+every j other than i. i itself is never listed (the density adds its own term). The
+nearest wall on an axis is the nearer of the two (the same rule in every pass),
+mirrored across when within the cutoff.
 """
 
 from __future__ import annotations

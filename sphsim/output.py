@@ -146,11 +146,13 @@ class Writer:
                 self._gzip[name] = _deflate(int(ds.compression_opts))
         # what a frame asks of its datasets, read once: each h5py property read is a call
         # into HDF5 (some 30 per frame were a tenth of a frame's time)
-        self._rows = {name: (ds.chunks[0] if ds.chunks else 0) for name, ds in self._parts.items()}
+        self._rows = {name: (ds.chunks[0] if ds.chunks else 0)
+                      for name, ds in self._parts.items()}
         self._dtypes = {name: ds.dtype for name, ds in self._parts.items()}
         self._tails = {name: ds.shape[1:] for name, ds in self._parts.items()}
         fr = self._frames
-        self._k = k = fr["time"].shape[0]  # frames in the file, and where the next one's rows go
+        # frames in the file, and where the next one's rows go
+        self._k = k = fr["time"].shape[0]
         self._off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
 
     # -- opening ------------------------------------------------------------

@@ -113,7 +113,7 @@ class Stepper:
         self.need = np.full(cap, self.need_hint, np.int32)
         self.off = np.zeros(cap, np.int64)
         self.reg = np.zeros(grid.MAX_REGIONS + 1, np.int64)  # the search's chunks' regions
-        self.nbr = np.zeros(2 * cap, np.int32)  # allocated at the first build (_plan_rows)
+        self.nbr = np.zeros(2 * cap, np.int32)  # allocated at the first build (_plan_regions)
         self.replans = 0  # searches redone because a chunk outgrew its region
         self.region_pad = grid.REGION_PAD  # (tests set 0 to make the regions tight)
         self.max_cells = max(2 * cap, 1024)
@@ -164,7 +164,7 @@ class Stepper:
             size = grid.region_chunk(self.n)
             reg = self.reg[: -(-self.n // size) + 1]
             while True:
-                self._plan_rows(reg, size)
+                self._plan_regions(reg, size)
                 over, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
                                      self.nbr, self.off, self.need, self.nl, self.nr, self.ref,
                                      reg, size)
@@ -182,7 +182,7 @@ class Stepper:
                                self.nr, self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
                                self.plan)
 
-    def _plan_rows(self, reg, size):
+    def _plan_regions(self, reg, size):
         """Lay the search's chunks out for a build (grid.plan_regions); the list is
         reallocated only when they outgrow it or fill less than ROW_SHRINK of it (then with
         ROW_ROOM spare). One more entry at its end takes an overflowed chunk's writes."""
@@ -335,6 +335,7 @@ class Stepper:
         return k
 
     def bytes_allocated(self) -> int:
-        arrays = [self.pos, self.vel, self.ids, self.acc_rows, self.rho, self.pk, self.prs, self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng,
-                  self.ref, self.nbr, self.off, self.need, self.reg, self.cstart]
+        arrays = [self.pos, self.vel, self.ids, self.acc_rows, self.rho, self.pk, self.prs,
+                  self.flags, self.cell, self.perm, self.nn, self.nl, self.nr, self.ng, self.ref,
+                  self.nbr, self.off, self.need, self.reg, self.cstart]
         return int(sum(a.nbytes for a in arrays))
