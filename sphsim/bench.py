@@ -288,6 +288,8 @@ def _peak_rss() -> int:
 # (step.py); at least this many steps amortise it (a 1M-particle block of 3 steps
 # spent a third of its steps building)
 MIN_BLOCK = 10
+MAX_BLOCK = 2000
+PROBE_WALL = 60.0  # s: the longest untimed run that looks for the lists' rebuild interval
 
 
 # ---------------------------------------------------------------------------
@@ -444,6 +446,24 @@ class _Timing:
         self.builds.append(st.builds - b0)
         return steps
 
+    def rebuild_interval(self, state, max_steps, max_wall) -> tuple[int, bool]:
+        """Untimed, from `state`: the steps the list built at its first step serves
+        before the next build (a continuing run's steps per build from here). Returns
+        (steps, True), or (steps run, False) when no second build came within max_steps
+        steps or max_wall seconds."""
+        clock = time.perf_counter
+        sim, st = self.sim, self.sim.stepper
+        sim.set_state(state)
+        b0 = st.builds
+        t0 = clock()
+        k = 0
+        while k < max_steps and clock() - t0 <= max_wall:
+            sim.advance()
+            k += 1
+            if st.builds - b0 >= 2:
+                return k - 1, True
+        return k, False
+
     def block_untimed(self, state, steps):
         clock = time.perf_counter
         sim, st = self.sim, self.sim.stepper
@@ -496,10 +516,17 @@ def bench_point(sc, requested: int, *, steps: int | None, repeat: int, min_time:
         row["alloc_bytes_per_particle"] = st.bytes_allocated() / n
         rss1 = _rss()
         row["rss_growth_bytes_per_particle"] = (rss1 - rss0) / n
-        if steps is None:
-            steps = int(min(max(math.ceil(min_time / max(one, 1e-6)), MIN_BLOCK), 2000))
-        check = overhead and untimed_matches(sim)
         state = sim.get_state()
+        if steps is None:
+            steps = int(min(max(math.ceil(min_time / max(one, 1e-6)), MIN_BLOCK), MAX_BLOCK))
+            # each block starts from the saved state, so with a list build: a block
+            # shorter than the list lasts from there would count more builds than a
+            # continuing run makes; blocks of whole rebuild intervals count as many
+            life, found = tm.rebuild_interval(state, MAX_BLOCK, PROBE_WALL)
+            row["rebuild_interval"] = life if found else float("nan")
+            life = max(life, 1)
+            steps = min(life * -(-steps // life), max(MAX_BLOCK, life))
+        check = overhead and untimed_matches(sim)
         if phased:
             simp = Simulation(sc, phased=True)
             tp = _Timing(simp)
@@ -579,7 +606,8 @@ def columns() -> list[str]:
     return (["particles_requested", "particles", "threads", "precision", "dim", "steps", "repeat",
              "jit_compile_s", "first_step_s", "compile_s", "jit", "ms_per_step", "ms_min", "ms_max", "ms_q1",
              "ms_q3", "steps_per_s", "particle_steps_per_s", "pair_interactions_per_s",
-             "mean_neighbours", "sim_s_per_wall_s", "steps_per_build", "start_time_s", "dt_s"]
+             "mean_neighbours", "sim_s_per_wall_s", "steps_per_build", "rebuild_interval", "start_time_s",
+             "dt_s"]
             + [f"fused_{k}_ms" for k in FUSED_PHASES]
             + ["step_ms", "fused_coverage", "untimed_ms_per_step", "timer_overhead_pct",
                "clock_cost_pct"]
@@ -1150,7 +1178,8 @@ def _check_out(path: str | None, what: str) -> None:
 @click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
               help="Override a scene parameter before resizing (repeatable).")
 @click.option("--steps", type=click.IntRange(1, None),
-              help=f"Steps per timed block (default: enough for --min-time, {MIN_BLOCK}..2000).")
+              help=f"Steps per timed block (default: enough for --min-time, {MIN_BLOCK}..{MAX_BLOCK}, "
+                   "and a whole number of the lists' rebuild intervals).")
 @click.option("--min-time", type=click.FloatRange(0, None, min_open=True), default=0.3,
               show_default=True, help="Seconds per timed block when --steps is not given.")
 @click.option("--start-time", type=click.FloatRange(0, None), default=0.0, show_default=True,

@@ -91,8 +91,9 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     ax = z
     ay = z
     az = z
-    for k in range(a, b):
-        e = nbr[base + k]
+    row = np.uint64(base)  # unsigned: no wraparound test per entry (as in density_segment)
+    for k in range(np.uint64(a), np.uint64(b)):
+        e = nbr[row + k]
         j = np.uint32(e & L.JMASK)  # unsigned: no negative-index wraparound per load
         xj = pk[j, 0]
         yj = pk[j, 1]

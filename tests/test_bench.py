@@ -170,6 +170,34 @@ def test_speed_run_times_every_phase(in_tmp, cli):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+def test_default_blocks_last_whole_rebuild_intervals():
+    """Without --steps a block is a whole number of the steps a list lasts from the saved
+    state (each block starts with a build; a shorter block would count more builds than
+    a continuing run), the interval counted here independently by stepping the state."""
+    from sphsim.scene import parse_scene
+    from conftest import toml_text
+    from sphsim.simulation import Simulation
+
+    sc = parse_scene(toml_text(small_scene(2)))
+    row = bench.bench_point(sc, 600, steps=None, repeat=1, min_time=1e-4, output_frames=0,
+                            overhead=False, phased=False, start_time=0.02)
+    life = row["rebuild_interval"]
+    assert row["unstable"] == "" and life >= 1 and row["steps"] % life == 0
+    assert row["steps"] >= max(life, bench.MIN_BLOCK)
+    # the same state stepped again: its second build comes `life` steps after the first
+    sim = Simulation(sc)
+    while sim.time < row["start_time_s"]:
+        sim.advance()
+    assert sim.time == row["start_time_s"]
+    sim.set_state(sim.get_state())
+    st = sim.stepper
+    b0, k = st.builds, 0
+    while st.builds - b0 < 2:
+        sim.advance()
+        k += 1
+    assert k - 1 == life
+
+
 def test_csv_to_stdout_keeps_the_table_off_it(in_tmp, cli):
     write_scene("small.toml", small_scene(2))
     r = cli("bench", "--scene", "small.toml", "--particles", "200", "--steps", "2", "--repeat",
