@@ -34,6 +34,9 @@ from .jit import jit, pjit
 from .kernels import lap_visc
 
 
+PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
+
+
 @jit
 def grad_constants(prm):
     """The numbers grad_over_r needs, read from prm once per particle: a loop that also
@@ -75,7 +78,10 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     """The acceleration of particle i from the entries a:b of its row (nbr[base:], base =
     off[i]); with SCATTER each pair's term is also subtracted from acc[j] (every term is
     antisymmetric in i, j, so a pair is computed once). Mirror code only in the ghost
-    segment (GHOSTS; like the other choices, a constant at each call site)."""
+    segment (GHOSTS; like the other choices, a constant at each call site). pk and acc
+    are the flat views of the packed rows and the acceleration rows: j's row starts at
+    j PACK_WIDTH and j DIM, widths known when the pass is compiled (numba's 2D index
+    multiplies by the run-time row stride: 3-4 % of the pass)."""
     z = prm[L.ZERO]
     h = prm[L.H]
     m = prm[L.MASS]
@@ -95,12 +101,13 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     for k in range(np.uint64(a), np.uint64(b)):
         e = nbr[row + k]
         j = np.uint32(e & L.JMASK)  # unsigned: no negative-index wraparound per load
-        xj = pk[j, 0]
-        yj = pk[j, 1]
-        zj = pk[j, 2] if DIM == 3 else z
-        vxj = pk[j, DIM]
-        vyj = pk[j, DIM + 1]
-        vzj = pk[j, DIM + 2] if DIM == 3 else z
+        q = np.uint64(j) * np.uint64(PACK_WIDTH)  # j's packed row
+        xj = pk[q]
+        yj = pk[q + np.uint64(1)]
+        zj = pk[q + np.uint64(2)] if DIM == 3 else z
+        vxj = pk[q + np.uint64(DIM)]
+        vyj = pk[q + np.uint64(DIM + 1)]
+        vzj = pk[q + np.uint64(DIM + 2)] if DIM == 3 else z
         if GHOSTS:
             S = e >> L.JBITS
             xj, yj, zj = mirror_point(xj, yj, zj, S, wx, wy, wz, DIM)
@@ -111,7 +118,7 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
             else:  # free slip: the normal components
                 vxj, vyj, vzj = mirror_point(vxj, vyj, vzj, S, z, z, z, DIM)
         dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
-        inv = rinvi * pk[j, SRINV]
+        inv = rinvi * pk[q + np.uint64(SRINV)]
         if r2 > tiny2:
             r = np.sqrt(r2)
         else:  # coincident: a tiny separation along x, sign by index
@@ -123,7 +130,7 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
         ty = z
         tz = z
         if PRESSURE:
-            f = m * (pi + pk[j, SP]) * inv * grad_over_r(r, kc, GRADK)
+            f = m * (pi + pk[q + np.uint64(SP)]) * inv * grad_over_r(r, kc, GRADK)
             tx += f * dx
             ty += f * dy
             tz += f * dz
@@ -133,7 +140,10 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
             ty += f * (vyj - vyi)
             tz += f * (vzj - vzi)
         if MORRIS:
-            rsum = (rhoi + pk[j, SRHO]) if DIM == 2 else (one / rinvi + one / pk[j, SRINV])
+            if DIM == 2:
+                rsum = rhoi + pk[q + np.uint64(SRHO)]
+            else:
+                rsum = one / rinvi + one / pk[q + np.uint64(SRINV)]
             f = m * nu * rsum * inv * grad_over_r(r, kc, MORRISK) * (r * r) / (r * r + eta2)
             tx -= f * (vxi - vxj)
             ty -= f * (vyi - vyj)
@@ -142,10 +152,11 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
         ay += ty
         az += tz
         if SCATTER:
-            acc[j, 0] -= tx
-            acc[j, 1] -= ty
+            u = np.uint64(j) * np.uint64(DIM)  # j's acceleration row
+            acc[u] -= tx
+            acc[u + np.uint64(1)] -= ty
             if DIM == 3:
-                acc[j, 2] -= tz
+                acc[u + np.uint64(2)] -= tz
     return ax, ay, az
 
 
@@ -186,6 +197,8 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
         ly = prm[L.DHI + 1] - prm[L.DLO + 1]
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
         size, nchunk = plan[0], plan[1]
+        pkf = pk.reshape(pk.size)  # flat views for force_segment (views: no copy)
+        accf = acc.reshape(acc.size)
         for colour in range(NC):
             for t in prange(chunk_tasks(nchunk, colour, NC)):
                 c = task_chunk(t, colour, NC)
@@ -206,7 +219,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         vzi = vel[2, i] if DIM == 3 else z
                         ax, ay, az = force_segment(i, off[i], 0, nn[i], False, HALF, xi, yi, zi,
                                                    vxi, vyi, vzi, rho[i], pk[i, SRINV], prs[i],
-                                                   z, z, z, nbr, pk, prm, acc, lx, ly, lz, DIM,
+                                                   z, z, z, nbr, pkf, prm, accf, lx, ly, lz, DIM,
                                                    P0, P1, P2, NOSLIP, PRESSURE, MUELLER,
                                                    MORRIS, GRADK, MORRISK)
                         if MIRROR and ng[i] > 0:
@@ -216,7 +229,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                             gx, gy, gz = force_segment(i, off[i], nr[i], nr[i] + ng[i], True,
                                                        False, xi, yi, zi, vxi, vyi, vzi, rho[i],
                                                        pk[i, SRINV], prs[i], wx, wy, wz, nbr,
-                                                       pk, prm, acc, lx, ly, lz, DIM, P0, P1,
+                                                       pkf, prm, accf, lx, ly, lz, DIM, P0, P1,
                                                        P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
                                                        GRADK, MORRISK)
                             ax += gx
@@ -251,9 +264,6 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
         return amax, vmax
 
     return force_pass
-
-
-PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
 
 
 @pjit
