@@ -30,11 +30,18 @@ from numba import prange
 from . import layout as L
 from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point, task_chunk,
                    walls_of, written_range)
-from .jit import jit, pjit
+from .jit import inline, jit, pjit
 from .kernels import lap_visc
+from .simd import F8, force8_3d, force8_3d_visc
 
 
 PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
+
+
+def acc_width(dim: int) -> int:
+    """Slots of an acceleration row: in 3D four (the vector force block, simd.force8_3d,
+    adds a row as one 4-slot load and store; the 4th slot stays 0), in 2D two."""
+    return 4 if dim == 3 else dim
 
 
 @jit
@@ -80,8 +87,8 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     antisymmetric in i, j, so a pair is computed once). Mirror code only in the ghost
     segment (GHOSTS; like the other choices, a constant at each call site). pk and acc
     are the flat views of the packed rows and the acceleration rows: j's row starts at
-    j PACK_WIDTH and j DIM, widths known when the pass is compiled (numba's 2D index
-    multiplies by the run-time row stride: 3-4 % of the pass)."""
+    j PACK_WIDTH and j acc_width(DIM), widths known when the pass is compiled (numba's
+    2D index multiplies by the run-time row stride: 3-4 % of the pass)."""
     z = prm[L.ZERO]
     h = prm[L.H]
     m = prm[L.MASS]
@@ -152,7 +159,7 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
         ay += ty
         az += tz
         if SCATTER:
-            u = np.uint64(j) * np.uint64(DIM)  # j's acceleration row
+            u = np.uint64(j) * np.uint64(4 if DIM == 3 else DIM)  # j's row (acc_width)
             acc[u] -= tx
             acc[u + np.uint64(1)] -= ty
             if DIM == 3:
@@ -160,8 +167,45 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     return ax, ay, az
 
 
+@inline
+def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm,
+                   MUELLER):
+    """force_segment's real entries 0:b of a row in 3D with Wendland C2's gradient, each
+    pair once, eight entries at a time (simd.force8_3d[_visc]: the same terms, their sum
+    a fixed tree over the lanes; pk and acc flat, as there)."""
+    z = prm[L.ZERO]
+    m = prm[L.MASS]
+    eps = prm[L.EPS]
+    h = prm[L.H]
+    cl = prm[L.CL]
+    ih = prm[L.IH]
+    one = prm[L.ONE]
+    gw4 = prm[L.GW4]
+    tiny = prm[L.TINY]
+    tiny2 = prm[L.TINY2]
+    ax = z
+    ay = z
+    az = z
+    row = np.uint64(base)
+    k = np.uint64(0)
+    while k < np.uint64(b):
+        cnt = min(np.uint64(b) - k, np.uint64(F8))
+        if MUELLER:
+            tx, ty, tz = force8_3d_visc(pk, acc, nbr, row + k, cnt, i, xi, yi, zi, vxi, vyi,
+                                        vzi, pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny,
+                                        tiny2, L.JMASK)
+        else:
+            tx, ty, tz = force8_3d(pk, acc, nbr, row + k, cnt, i, xi, yi, zi, vxi, vyi, vzi,
+                                   pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK)
+        ax += tx
+        ay += ty
+        az += tz
+        k += np.uint64(F8)
+    return ax, ay, az
+
+
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
-                     external: bool = False):
+                     external: bool = False, vector: bool = True):
     """A pass over the neighbour list computing the pressure and/or viscosity
     acceleration; writes (or adds to, if accumulate) acc. With `external` it
     also adds gravity and returns (max |a|^2, max |v|^2) (the production step
@@ -185,6 +229,10 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
     SRINV = 2 * DIM + 1  # the 1 / rho slot of pk (grid.pack_row)
     NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
+    # the real neighbours eight at a time (simd.force8_3d): 3D, Wendland C2's gradient,
+    # pressure with or without Mueller's viscosity, each pair once
+    # (vector=False: the scalar loop for them too, for the tests)
+    V8 = vector and DIM == 3 and HALF and PRESSURE and GRADK == 4 and not MORRIS
 
     @pjit
     def force_pass(pos, vel, rho, prs, pk, n, nbr, off, nn, nr, ng, prm, acc, ref, plan, tmax):
@@ -217,11 +265,16 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         vxi = vel[0, i]
                         vyi = vel[1, i]
                         vzi = vel[2, i] if DIM == 3 else z
-                        ax, ay, az = force_segment(i, off[i], 0, nn[i], False, HALF, xi, yi, zi,
-                                                   vxi, vyi, vzi, rho[i], pk[i, SRINV], prs[i],
-                                                   z, z, z, nbr, pkf, prm, accf, lx, ly, lz, DIM,
-                                                   P0, P1, P2, NOSLIP, PRESSURE, MUELLER,
-                                                   MORRIS, GRADK, MORRISK)
+                        if V8:
+                            ax, ay, az = force8_segment(i, off[i], nn[i], xi, yi, zi, vxi, vyi,
+                                                        vzi, pk[i, SRINV], prs[i], nbr, pkf,
+                                                        accf, prm, MUELLER)
+                        else:
+                            ax, ay, az = force_segment(i, off[i], 0, nn[i], False, HALF, xi, yi,
+                                                       zi, vxi, vyi, vzi, rho[i], pk[i, SRINV],
+                                                       prs[i], z, z, z, nbr, pkf, prm, accf, lx,
+                                                       ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
+                                                       MUELLER, MORRIS, GRADK, MORRISK)
                         if MIRROR and ng[i] > 0:
                             # the walls chosen at the list build, as the density passes
                             wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm,
@@ -298,7 +351,7 @@ def external_pass(acc, vel, n, prm):
     amax = prm[L.ZERO]
     vmax = prm[L.ZERO]
     for i in prange(n):
-        a2, v2 = add_gravity(acc, vel, i, prm, acc.shape[1])
+        a2, v2 = add_gravity(acc, vel, i, prm, vel.shape[0])
         amax = max(amax, a2)
         vmax = max(vmax, v2)
     return amax, vmax

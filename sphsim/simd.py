@@ -1,19 +1,28 @@
-"""The one hand-vectorised loop: the neighbour search's test of a run of candidates.
+"""The hand-vectorised loops: the neighbour search's test of a run of candidates, and
+the force pass over a row's real neighbours.
 
-A row of cells along x is one contiguous range of the sorted particles
+Search. A row of cells along x is one contiguous range of the sorted particles
 (grid.scan_point), so its candidates' coordinates are contiguous in each row of
 `pos`: sixteen of them load as one vector per axis, with no gathers. The
 distances are computed in the scalar loop's order (dy dy, then dx dx and dz dz
 added by fused multiply-adds), so a pair falls on the same side of the cutoff
 as there, and the candidates within it are packed in order (AVX-512 compress)
-into the row: the lists are the scalar loop's, entry for entry.
+into the row: the lists are the scalar loop's, entry for entry. It needs
+AVX-512 (F); on other CPUs AVAILABLE is False and the search uses the scalar
+loop alone.
 
-numba cannot express this (the packing carries the count from lane to lane), so
-it is written in LLVM IR through numba's @intrinsic. It needs AVX-512 (F); on
-other CPUs AVAILABLE is False and the search uses the scalar loop alone.
-(Gathers, the way to vectorise the density and force passes over their
-neighbour lists, measured slower than scalar loads on this project's CPU:
-benchmarks/PERF_LOG.md.)
+Forces. Eight neighbours at a time: each one's packed row (forces.PACK_WIDTH = 8
+slots) loads as one vector and the eight are transposed (shuffles, no gathers:
+gathers measured slower than scalar loads on the AMD machine of
+benchmarks/PERF_LOG.md), the pair terms are computed in vectors, and each lane's
+term is subtracted from its neighbour's 4-slot acceleration row. Generic LLVM
+vector code (no x86-only intrinsic), so every CPU runs it; the scalar loop pays
+each pair's chain of arithmetic in turn (about 31 cycles per pair on a 2.0 GHz
+Skylake).
+
+numba cannot express either (the packing carries the count from lane to lane;
+numba has no vector types), so they are written in LLVM IR through numba's
+@intrinsic.
 """
 
 from __future__ import annotations
@@ -51,6 +60,15 @@ def _declare(module, name, ret, args):
         return ir.Function(module, ir.FunctionType(ret, args), name=name)
 
 
+def _vector_types(context, dtype, lanes):
+    """The element type, its size in bytes, its name in LLVM's intrinsics (f32, f64), and
+    the vector types of `lanes` floats, int32 and bools."""
+    ft = context.get_value_type(dtype)
+    size = context.get_abi_sizeof(ft)
+    return (ft, size, "f32" if size == 4 else "f64", ir.VectorType(ft, lanes),
+            ir.VectorType(_i32, lanes), ir.VectorType(_i1, lanes))
+
+
 def _scan16_codegen(dim):
     def codegen(context, builder, signature, args):
         if not AVAILABLE:
@@ -63,12 +81,7 @@ def _scan16_codegen(dim):
         nba = context.make_array(nbr_t)(context, builder, args[7])
         j, e, px, py, pz, hc2 = args[1:7]
         at, tag = args[8], args[9]
-        ft = context.get_value_type(pos_t.dtype)
-        size = context.get_abi_sizeof(ft)
-        name = "f32" if size == 4 else "f64"
-        vf = ir.VectorType(ft, LANES)
-        vi = ir.VectorType(_i32, LANES)
-        vb = ir.VectorType(_i1, LANES)
+        ft, size, name, vf, vi, vb = _vector_types(context, pos_t.dtype, LANES)
         module = builder.module
         lanes = ir.Constant(vi, list(range(LANES)))
         # the lanes before e (a run's last block is partial)
@@ -124,3 +137,165 @@ def _scan16(dim):
 # in order, to nbr[at:]; 16 entries are always written there (the caller leaves room).
 scan16_2d = _scan16(2)
 scan16_3d = _scan16(3)
+
+
+# ---------------------------------------------------------------------------
+# the force pass's real neighbours, eight at a time
+
+F8 = 8  # lanes of the force block: one packed row (forces.PACK_WIDTH slots) per lane
+_LO, _HI = [0, 8, 1, 9, 4, 12, 5, 13], [2, 10, 3, 11, 6, 14, 7, 15]
+_A, _B = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
+_L, _H = [0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15]
+
+
+def _transpose8(builder, rows):
+    """rows[l][f] -> out[f][l] for eight 8-lane vectors (unpack, shuffle, 128-bit blend:
+    the textbook 8x8 transpose)."""
+    def shuf(a, b, mask):
+        return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(_i32, F8), mask))
+    t = []
+    for p in range(4):
+        t += [shuf(rows[2 * p], rows[2 * p + 1], _LO), shuf(rows[2 * p], rows[2 * p + 1], _HI)]
+    s = [shuf(t[0], t[2], _A), shuf(t[0], t[2], _B), shuf(t[1], t[3], _A), shuf(t[1], t[3], _B),
+         shuf(t[4], t[6], _A), shuf(t[4], t[6], _B), shuf(t[5], t[7], _A), shuf(t[5], t[7], _B)]
+    out = [None] * F8
+    for f in range(4):
+        out[f] = shuf(s[f], s[f + 4], _L)
+        out[f + 4] = shuf(s[f], s[f + 4], _H)
+    return out
+
+
+def _force8_codegen(viscous):
+    def codegen(context, builder, signature, args):
+        return _force8(context, builder, signature, args, viscous)
+    return codegen
+
+
+def _force8(context, builder, signature, args, viscous):
+    pk_t, acc_t, nbr_t = signature.args[0], signature.args[1], signature.args[2]
+    pka = context.make_array(pk_t)(context, builder, args[0])
+    acca = context.make_array(acc_t)(context, builder, args[1])
+    nba = context.make_array(nbr_t)(context, builder, args[2])
+    at, cnt, i = args[3], args[4], args[5]
+    xi, yi, zi, vxi, vyi, vzi, pi, rinvi = args[6:14]
+    m, eps, h, cl, ih, one, gw4, tiny, tiny2, jmask = args[14:24]
+    ft, size, name, vf, vi, vb = _vector_types(context, pk_t.dtype, F8)
+    module = builder.module
+
+    def splat(v, vt=vf):
+        w = builder.insert_element(ir.Constant(vt, ir.Undefined), v, ir.Constant(_i32, 0))
+        return builder.shuffle_vector(w, w, ir.Constant(ir.VectorType(_i32, F8), [0] * F8))
+
+    lanes = ir.Constant(vi, list(range(F8)))
+    live = builder.icmp_signed("<", lanes, splat(builder.trunc(cnt, _i32), vi))
+    # the entries (masked: the lanes past the segment read nothing), then j; a dead
+    # lane takes lane 0's j (always live) and adds zero to it after lane 0 has
+    eload = _declare(module, "llvm.masked.load.v8i32.p0", vi,
+                     [ir.PointerType(vi), _i32, vb, vi])
+    eaddr = builder.add(builder.ptrtoint(nba.data, _i64), builder.mul(at, ir.Constant(_i64, 4)))
+    ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)), ir.Constant(_i32, 4),
+                               live, ir.Constant(vi, [0] * F8)])
+    j = builder.and_(ent, splat(builder.trunc(jmask, _i32), vi))
+    j = builder.select(live, j, splat(builder.extract_element(j, ir.Constant(_i32, 0)), vi))
+    # each lane's packed row: one vector load, then the transpose into the slots
+    pkbase = builder.ptrtoint(pka.data, _i64)
+    rows, js = [], []
+    for lane in range(F8):
+        jl = builder.zext(builder.extract_element(j, ir.Constant(_i32, lane)), _i64)
+        js.append(jl)
+        addr = builder.add(pkbase, builder.mul(jl, ir.Constant(_i64, F8 * size)))
+        ld = builder.load(builder.inttoptr(addr, ir.PointerType(vf)))
+        ld.align = size
+        rows.append(ld)
+    xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
+    fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
+    sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
+    dx = builder.fsub(splat(xi), xj)
+    dy = builder.fsub(splat(yi), yj)
+    dz = builder.fsub(splat(zi), zj)
+    r2 = builder.call(fma, [dz, dz, builder.call(fma, [dx, dx, builder.fmul(dy, dy)])])
+    inv = builder.fmul(splat(rinvi), rinvj)
+    # coincident particles (r^2 <= tiny^2): a tiny separation along x, sign by index
+    far = builder.fcmp_ordered(">", r2, splat(tiny2))
+    zero = ir.Constant(vf, [0.0] * F8)
+    above = builder.icmp_unsigned(">", splat(builder.trunc(i, _i32), vi), j)
+    sx = builder.select(above, splat(tiny), builder.fsub(zero, splat(tiny)))
+    dx = builder.select(far, dx, sx)
+    dy = builder.select(far, dy, zero)
+    dz = builder.select(far, dz, zero)
+    r = builder.select(far, builder.call(sqrt, [r2]), splat(tiny))
+    # pressure: Wendland C2's gradient over r, 20 C (1 - q)^3 / h^2 (forces.grad_over_r)
+    q = builder.fmul(r, splat(ih))
+    q = builder.select(builder.fcmp_ordered("<", q, splat(one)), q, splat(one))
+    d = builder.fsub(splat(one), q)
+    g = builder.fmul(builder.fmul(builder.fmul(splat(gw4), d), d), d)
+    f = builder.fmul(builder.fmul(builder.fmul(splat(m), builder.fadd(splat(pi), pj)), inv), g)
+    tx = builder.fmul(f, dx)
+    ty = builder.fmul(f, dy)
+    tz = builder.fmul(f, dz)
+    if viscous:  # Mueller's viscosity: eps m / (rho_i rho_j) lap W v_ij
+        fv = builder.fmul(builder.fmul(builder.fmul(splat(eps), splat(m)), inv),
+                          builder.fmul(splat(cl), builder.fsub(splat(h), r)))
+        tx = builder.call(fma, [fv, builder.fsub(vxj, splat(vxi)), tx])
+        ty = builder.call(fma, [fv, builder.fsub(vyj, splat(vyi)), ty])
+        tz = builder.call(fma, [fv, builder.fsub(vzj, splat(vzi)), tz])
+    tx = builder.select(live, tx, zero)
+    ty = builder.select(live, ty, zero)
+    tz = builder.select(live, tz, zero)
+    # each lane's term subtracted from its j, lane by lane (a j appears once per row): the
+    # terms transposed into rows (tx, ty, tz, 0), each subtracted from j's 4-slot row
+    # (forces.acc_width) as one load and one store (same size and place as the last
+    # store there: forwarded; a 3-slot masked one was not, and stalled)
+    def shuf(a, b, mask):
+        return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(_i32, len(mask)), mask))
+    u0, u1 = shuf(tx, ty, _LO), shuf(tx, ty, _HI)
+    w0, w1 = shuf(tz, zero, _LO), shuf(tz, zero, _HI)
+    trows = [shuf(u0, w0, [0, 1, 8, 9]), shuf(u0, w0, [2, 3, 10, 11]),
+             shuf(u1, w1, [0, 1, 8, 9]), shuf(u1, w1, [2, 3, 10, 11]),
+             shuf(u0, w0, [4, 5, 12, 13]), shuf(u0, w0, [6, 7, 14, 15]),
+             shuf(u1, w1, [4, 5, 12, 13]), shuf(u1, w1, [6, 7, 14, 15])]
+    v4 = ir.VectorType(ft, 4)
+    accbase = builder.ptrtoint(acca.data, _i64)
+    for jl, t in zip(js, trows):
+        p = builder.inttoptr(builder.add(accbase, builder.mul(jl, ir.Constant(_i64, 4 * size))),
+                             ir.PointerType(v4))
+        old = builder.load(p)
+        old.align = size
+        st = builder.store(builder.fsub(old, t), p)
+        st.align = size
+
+    def hsum(v):  # a fixed tree: halves, then quarters, then pairs
+        def half(v, k):
+            a = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(_i32, k), list(range(k))))
+            b = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(_i32, k),
+                                                         list(range(k, 2 * k))))
+            return builder.fadd(a, b)
+        v = half(half(v, 4), 2)
+        return builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
+                            builder.extract_element(v, ir.Constant(_i32, 1)))
+
+    return context.make_tuple(builder, signature.return_type, [hsum(tx), hsum(ty), hsum(tz)])
+
+
+def _force8_intrinsic(viscous):
+    def typer(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m,
+              eps, h, cl, ih, one, gw4, tiny, tiny2, jmask):
+        ft = pk.dtype
+        sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
+                                   *([ft] * 17), types.int64)
+        return sig, _force8_codegen(viscous)
+
+    typer.__name__ = "force8_3d_visc" if viscous else "force8_3d"
+    return intrinsic(typer)
+
+
+# force8_3d[_visc](pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m, eps, h,
+# cl, ih, one, gw4, tiny, tiny2, jmask) -> (ax, ay, az): the pressure (Wendland C2's
+# gradient) and, with _visc, Mueller's viscosity of particle i from the entries
+# nbr[at:at + cnt] (1 <= cnt <= 8) of its row, in 3D. Each lane's row of the flat packed
+# rows pk (PACK_WIDTH = 8 slots: x y z vx vy vz p 1/rho) is loaded as one vector and the
+# eight transposed; each term is subtracted from acc[4 j:4 j + 3]; returns the terms'
+# sum (a fixed tree over the lanes). The arithmetic is forces.force_segment's, lane for
+# lane; the lanes past cnt read no entry and add nothing.
+force8_3d = _force8_intrinsic(False)
+force8_3d_visc = _force8_intrinsic(True)

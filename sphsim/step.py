@@ -80,9 +80,10 @@ class Stepper:
         self.ids = np.zeros(cap, np.int64)
         self.pos[:, :n], self.vel[:, :n], self.ids[:n] = pos, vel, ids
         # accelerations, one row per particle (the pair passes add to a neighbour's three
-        # components in one cache line); self.acc is the (dim, capacity) view
-        self.acc_rows = np.zeros((cap, dim), dt)
-        self.acc = self.acc_rows.T
+        # components in one cache line; in 3D a fourth, unused slot: forces.ACC_WIDTH);
+        # self.acc is the (dim, capacity) view
+        self.acc_rows = np.zeros((cap, forces.acc_width(dim)), dt)
+        self.acc = self.acc_rows[:, :dim].T
         self.rho = np.zeros(cap, dt)
         # packed rows for the force pass (position, velocity, pressure, 1 / rho[, rho]);
         # also the scratch of the reorder at a list build

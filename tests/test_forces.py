@@ -134,6 +134,10 @@ CASES = {
     "3d-linear-mueller-f32": lambda: floating_scene(
         3, precision="float32", viscosity={"model": "mueller", "epsilon": 20.0},
         eos={"model": "linear", "k": 400.0, "clamp_negative": True}),
+    # the vector force block (simd.force8_3d) in float64, with and without viscosity
+    "3d-wendland-mueller-f64": lambda: floating_scene(
+        3, viscosity={"model": "mueller", "epsilon": 20.0}),
+    "3d-wendland-inviscid-f64": lambda: floating_scene(3, viscosity={"model": "none"}),
 }
 # relative round-off allowed against the magnitude of the summed terms: float64 sums of
 # ~20-60 terms (fastmath may reorder them) stay within ~1e-14; the float32 state carries

@@ -1,5 +1,6 @@
 """The vectorised candidate test of the neighbour search (simd.py) against numpy, and
-the search with it against the search without it."""
+the search with it against the search without it; the vector force block against the
+scalar force loop."""
 
 from __future__ import annotations
 
@@ -99,3 +100,37 @@ def test_without_avx512_the_code_holds_no_x86_only_instruction(monkeypatch):
     assert call(pos, out) == 0
     ir = "".join(call.inspect_llvm().values())
     assert "llvm.x86.avx512" not in ir and "mask.compress" not in ir
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+@pytest.mark.parametrize("viscosity", ["mueller", "none"])
+def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, viscosity):
+    # a dam break in motion with mirror walls (ghost segments beside the real ones), rows
+    # of every length: the production force pass against the same pass without the block
+    from sphsim import forces
+
+    tables = {"scene": {"dim": 3, "precision": precision},
+              "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
+              "fluid": {"spacing": 0.05, "h": 0.1}, "time": {"duration": 1.0},
+              "viscosity": {"model": viscosity},
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+    sim = Simulation(parse_scene(toml_text(tables), "simd-force.toml"))
+    sim.run(max_steps=60)
+    s, n = sim.stepper, sim.n
+    nn = s.nn[:n]
+    assert np.any((nn % 8) != 0) and nn.max() > 16  # partial and whole blocks
+    got = []
+    for vector in (True, False):
+        fp = forces.build_force_pass(s.ch, True, viscosity != "none", False, external=True,
+                                     vector=vector)
+        amax, vmax = fp(s.pos, s.vel, s.rho, s.prs, s.pk, n, s.nbr, s.off, s.nn, s.nr, s.ng,
+                        s.prm, s.acc_rows, s.ref, s.plan, s.tmax)
+        got.append((s.acc_rows[:n].astype(np.float64), float(amax), float(vmax)))
+    (a, am, vm), (b, bm, bv) = got
+    assert np.all(a[:, 3] == 0) and np.all(b[:, 3] == 0)  # the spare slot stays zero
+    scale = np.abs(b).max()
+    assert scale > 1.0  # the fluid is under pressure: the check has something to check
+    # the block sums eight terms as a tree, the loop one by one: round-off apart
+    eps = 1e-4 if precision == "float32" else 1e-12
+    assert np.abs(a - b).max() <= eps * scale
+    assert am == pytest.approx(bm, rel=10 * eps) and vm == bv
