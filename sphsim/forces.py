@@ -32,7 +32,7 @@ from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point
                    walls_of, written_range)
 from .jit import inline, jit, pjit
 from .kernels import lap_visc
-from .simd import F8, force8_3d, force8_3d_visc
+from .simd import ACC_SLOTS, F8, force8_3d, force8_3d_visc
 
 
 PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
@@ -41,7 +41,7 @@ PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte r
 def acc_width(dim: int) -> int:
     """Slots of an acceleration row: in 3D four (the vector force block, simd.force8_3d,
     adds a row as one 4-slot load and store; the 4th slot stays 0), in 2D two."""
-    return 4 if dim == 3 else dim
+    return ACC_SLOTS if dim == 3 else dim
 
 
 @jit
@@ -159,7 +159,7 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
         ay += ty
         az += tz
         if SCATTER:
-            u = np.uint64(j) * np.uint64(4 if DIM == 3 else DIM)  # j's row (acc_width)
+            u = np.uint64(j) * np.uint64(ACC_SLOTS if DIM == 3 else DIM)  # j's row (acc_width)
             acc[u] -= tx
             acc[u + np.uint64(1)] -= ty
             if DIM == 3:

@@ -48,9 +48,15 @@ AVAILABLE = _host_has_avx512()
 _i1, _i16, _i32, _i64 = ir.IntType(1), ir.IntType(16), ir.IntType(32), ir.IntType(64)
 
 
+def _shuffle(builder, a, b, mask):
+    """Lanes of a, then b, picked by the constant mask (its length: the result's)."""
+    return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(_i32, len(mask)), mask))
+
+
 def _splat(builder, value, vtype):
+    """value in every lane of a vtype vector."""
     v = builder.insert_element(ir.Constant(vtype, ir.Undefined), value, ir.Constant(_i32, 0))
-    return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(_i32, LANES), [0] * LANES))
+    return _shuffle(builder, v, v, [0] * vtype.count)
 
 
 def _declare(module, name, ret, args):
@@ -143,6 +149,7 @@ scan16_3d = _scan16(3)
 # the force pass's real neighbours, eight at a time
 
 F8 = 8  # lanes of the force block: one packed row (forces.PACK_WIDTH slots) per lane
+ACC_SLOTS = 4  # slots of a 3D acceleration row (forces.acc_width): x, y, z and a spare
 _LO, _HI = [0, 8, 1, 9, 4, 12, 5, 13], [2, 10, 3, 11, 6, 14, 7, 15]
 _A, _B = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
 _L, _H = [0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15]
@@ -152,7 +159,7 @@ def _transpose8(builder, rows):
     """rows[l][f] -> out[f][l] for eight 8-lane vectors (unpack, shuffle, 128-bit blend:
     the textbook 8x8 transpose)."""
     def shuf(a, b, mask):
-        return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(_i32, F8), mask))
+        return _shuffle(builder, a, b, mask)
     t = []
     for p in range(4):
         t += [shuf(rows[2 * p], rows[2 * p + 1], _LO), shuf(rows[2 * p], rows[2 * p + 1], _HI)]
@@ -183,8 +190,10 @@ def _force8(context, builder, signature, args, viscous):
     module = builder.module
 
     def splat(v, vt=vf):
-        w = builder.insert_element(ir.Constant(vt, ir.Undefined), v, ir.Constant(_i32, 0))
-        return builder.shuffle_vector(w, w, ir.Constant(ir.VectorType(_i32, F8), [0] * F8))
+        return _splat(builder, v, vt)
+
+    def shuf(a, b, mask):
+        return _shuffle(builder, a, b, mask)
 
     lanes = ir.Constant(vi, list(range(F8)))
     live = builder.icmp_signed("<", lanes, splat(builder.trunc(cnt, _i32), vi))
@@ -246,19 +255,17 @@ def _force8(context, builder, signature, args, viscous):
     # terms transposed into rows (tx, ty, tz, 0), each subtracted from j's 4-slot row
     # (forces.acc_width) as one load and one store (same size and place as the last
     # store there: forwarded; a 3-slot masked one was not, and stalled)
-    def shuf(a, b, mask):
-        return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(_i32, len(mask)), mask))
     u0, u1 = shuf(tx, ty, _LO), shuf(tx, ty, _HI)
     w0, w1 = shuf(tz, zero, _LO), shuf(tz, zero, _HI)
     trows = [shuf(u0, w0, [0, 1, 8, 9]), shuf(u0, w0, [2, 3, 10, 11]),
              shuf(u1, w1, [0, 1, 8, 9]), shuf(u1, w1, [2, 3, 10, 11]),
              shuf(u0, w0, [4, 5, 12, 13]), shuf(u0, w0, [6, 7, 14, 15]),
              shuf(u1, w1, [4, 5, 12, 13]), shuf(u1, w1, [6, 7, 14, 15])]
-    v4 = ir.VectorType(ft, 4)
+    v4 = ir.VectorType(ft, ACC_SLOTS)
     accbase = builder.ptrtoint(acca.data, _i64)
+    rowbytes = ir.Constant(_i64, ACC_SLOTS * size)
     for jl, t in zip(js, trows):
-        p = builder.inttoptr(builder.add(accbase, builder.mul(jl, ir.Constant(_i64, 4 * size))),
-                             ir.PointerType(v4))
+        p = builder.inttoptr(builder.add(accbase, builder.mul(jl, rowbytes)), ir.PointerType(v4))
         old = builder.load(p)
         old.align = size
         st = builder.store(builder.fsub(old, t), p)
@@ -266,10 +273,7 @@ def _force8(context, builder, signature, args, viscous):
 
     def hsum(v):  # a fixed tree: halves, then quarters, then pairs
         def half(v, k):
-            a = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(_i32, k), list(range(k))))
-            b = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(_i32, k),
-                                                         list(range(k, 2 * k))))
-            return builder.fadd(a, b)
+            return builder.fadd(shuf(v, v, list(range(k))), shuf(v, v, list(range(k, 2 * k))))
         v = half(half(v, 4), 2)
         return builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
                             builder.extract_element(v, ir.Constant(_i32, 1)))
