@@ -1127,16 +1127,20 @@ def warm_up(base, n: int, phased: bool) -> dict:
     sc, exact = resize_scene(base, n)
     out = dict(particles=exact)
     misses = 0
+    procs = 1
     for key, ph in (("production_s", False), ("phased_s", True)):
         if ph and not phased:
             continue
         sim = Simulation(sc, phased=ph)
         m0 = _jit_misses(sim.stepper.passes)
         t0 = time.perf_counter()
-        sim.advance()
+        sim.advance()  # (with a cold cache: compiled over several processes, precompile.py)
         out[key] = time.perf_counter() - t0
         misses += _jit_misses(sim.stepper.passes) - m0
-    out["how"] = "compiled" if misses else "loaded from numba's cache or already compiled"
+        procs = max(procs, sim.stepper.compile_report["processes"])
+    out["compile_processes"] = procs
+    out["how"] = ((f"compiled in {procs} processes" if procs > 1 else "compiled") if misses
+                  else "loaded from numba's cache or already compiled")
     return out
 
 

@@ -10,9 +10,12 @@ and on every step between builds; summing inside the search measured slower
 The grid covers the particles' bounding box (the whole axis where periodic),
 not the empty domain, with cells of at least the list cutoff (1 + skin) h; when that box would need more
 cells than `max_cells` the cells grow, so memory follows the particle count,
-never the domain's volume. Particles are reordered by cell every step
+never the domain's volume. Particles are reordered by cell at every list build
 (stable counting sort), so neighbours sit close in memory and the order, and
-so every result, is the same for any thread count.
+so every result, is the same for any thread count. The binning and reordering
+run on one thread: they run once per list build (about every 100 steps), took
+as long on two threads as on one (80 ms at 10^6 particles), and a parallel
+loop costs 1-2 s more to compile (benchmarks/PERF_LOG.md #30).
 
 Grid description arrays: gi = [nx, ny, nz, ncells] (int64), gf = [ox, oy, oz,
 1/cx, 1/cy, 1/cz, Lx, Ly, Lz] (float64), with L the periodic lengths.
@@ -29,16 +32,16 @@ from .jit import inline, jit, pjit
 from .simd import LANES, scan16_2d, scan16_3d
 from .eos import pressure
 
-NCHUNK = 64  # fixed chunking of the parallel bounding-box reduction (thread-count independent)
+NCHUNK = 64  # fixed chunking of the update pass's parallel reduction (thread-count independent)
 
 
-@pjit
+@jit
 def bounding_box(pos, n, part, out):
     """out[0, a] = min, out[1, a] = max of pos[a, :n]. Chunked, exact;
     part is scratch of shape (NCHUNK, 2, 3)."""
     dim = pos.shape[0]
     size = (n + NCHUNK - 1) // NCHUNK
-    for c in prange(NCHUNK):
+    for c in range(NCHUNK):
         s = c * size
         e = min(n, s + size)
         for a in range(dim):
@@ -170,11 +173,11 @@ def pack_row(pk, i, x, y, z, vel, p, ri, r, DIM):
         pk[i, 2 * DIM + 2] = r
 
 
-@pjit
+@jit
 def assign_cells(pos, n, gi, gf, cell):
     dim = pos.shape[0]
     nx, ny = gi[0], gi[1]
-    for i in prange(n):
+    for i in range(n):
         cx = cell_coord(pos[0, i], gf[0], gf[3], gi[0])
         cy = cell_coord(pos[1, i], gf[1], gf[4], gi[1])
         cz = cell_coord(pos[2, i], gf[2], gf[5], gi[2]) if dim == 3 else 0
@@ -203,18 +206,18 @@ def counting_sort(cell, n, ncell, cstart, perm):
     cstart[0] = 0
 
 
-@pjit
+@jit
 def gather_vec(src, perm, n, dst):
     dim = src.shape[0]
-    for k in prange(n):
+    for k in range(n):
         i = perm[k]
         for a in range(dim):
             dst[a, k] = src[a, i]
 
 
-@pjit
+@jit
 def gather_int(src, perm, n, dst):
-    for k in prange(n):
+    for k in range(n):
         dst[k] = src[perm[k]]
 
 

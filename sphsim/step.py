@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from . import eos, forces, grid, integrator
+from . import eos, forces, grid, integrator, precompile
 from . import layout as L
 
 PHASES = ("grid", "density", "pressure", "pressure_force", "viscosity_force", "external", "update")
@@ -133,15 +133,26 @@ class Stepper:
         self.passes = compiled_passes(ch, phased)
         self.phases = PHASES if phased else FUSED_PHASES
         self.phase_time = dict.fromkeys(self.phases, 0.0)
+        self.compile_report: dict | None = None  # set by prepare(), before the first pass
 
     # -- phases ------------------------------------------------------------
     def build_grid(self):
+        """Sort the particles by cell (after which the lists must be built: search)."""
+        self.sort_cells()
+        self.reorder()
+
+    def sort_cells(self):
+        """The grid over the particles' bounding box, their cells and the counting sort."""
         n = self.n
         grid.bounding_box(self.pos, n, self.part, self.box)
         grid.plan_grid(self.box, self.ch.dim, self.cell_min, self.max_cells, self.periodic,
                        self.dlo, self.dhi, L.REACH, self.gi, self.gf)
         grid.assign_cells(self.pos, n, self.gi, self.gf, self.cell)
         grid.counting_sort(self.cell, n, self.gi[3], self.cstart, self.perm)
+
+    def reorder(self):
+        """Put the particles in the order of the sort (sort_cells)."""
+        n = self.n
         # reorder through scratch space the build overwrites anyway: pk (repacked by
         # the density pass) and the neighbour list (rebuilt next), not extra buffers
         dim = self.ch.dim
@@ -159,26 +170,34 @@ class Stepper:
         """The density (and, in the production step, the pressure) over the neighbour
         lists; with `build` the lists are built first (after build_grid)."""
         if build:
-            search = self.passes["search"]
-            self.builds += 1
-            self.stale = False
-            size = grid.region_chunk(self.n)
-            reg = self.reg[: -(-self.n // size) + 1]
-            while True:
-                self._plan_regions(reg, size)
-                over, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
-                                     self.nbr, self.off, self.need, self.nl, self.nr, self.ref,
-                                     reg, size)
-                if over == 0:
-                    grid.chunk_plan(self.n, reach, self.plan)
-                    # the new rows are not partitioned: the density tests every entry
-                    n = self.n
-                    self.nn[:n] = self.nr[:n]
-                    np.subtract(self.nl[:n], self.nr[:n], out=self.ng[:n])
-                    break
-                # a chunk outgrew its region (a compressed state, a first guess too small):
-                # need now holds every row's count; plan the regions from it and redo
-                self.replans += 1
+            self.search()
+        self.sum_density()
+
+    def search(self):
+        """Build the neighbour lists (after build_grid)."""
+        search = self.passes["search"]
+        self.builds += 1
+        self.stale = False
+        size = grid.region_chunk(self.n)
+        reg = self.reg[: -(-self.n // size) + 1]
+        while True:
+            self._plan_regions(reg, size)
+            over, reach = search(self.pos, self.n, self.cstart, self.gi, self.gf, self.prm,
+                                 self.nbr, self.off, self.need, self.nl, self.nr, self.ref,
+                                 reg, size)
+            if over == 0:
+                grid.chunk_plan(self.n, reach, self.plan)
+                # the new rows are not partitioned: the density tests every entry
+                n = self.n
+                self.nn[:n] = self.nr[:n]
+                np.subtract(self.nl[:n], self.nr[:n], out=self.ng[:n])
+                break
+            # a chunk outgrew its region (a compressed state, a first guess too small):
+            # need now holds every row's count; plan the regions from it and redo
+            self.replans += 1
+
+    def sum_density(self):
+        """The density (and pressure) over the kept lists."""
         self.passes["density"](self.pos, self.vel, self.n, self.prm, self.nbr, self.off, self.nn,
                                self.nr, self.ng, self.nl, self.rho, self.prs, self.pk, self.ref,
                                self.plan)
@@ -252,19 +271,22 @@ class Stepper:
 
     def neighbour_pass(self):
         """Grid, density and pressure only (the start-up summary and frame 0)."""
+        if self.compile_report is None:
+            self.prepare()
         self.build_grid()
         self.density()
         if self.phased:
-            self.passes["eos"](self.rho, self.n, self.prm, self.prs)
+            self.eos()
 
     def step(self, dt_rule):
         """One step. dt_rule(amax2, vmax2) -> dt is called once forces are known.
         Returns (dt, nbad)."""
+        if self.compile_report is None:
+            self.prepare()
         if self.phased:
             return self._step_phased(dt_rule)
         pt = self.phase_time
         clock = time.perf_counter
-        n, prm = self.n, self.prm
         t0 = clock()
         build = self.stale
         if build:
@@ -283,10 +305,24 @@ class Stepper:
         pt["update"] += t4 - t3
         return dt, nbad
 
+    # the phased step's passes (bench's per-phase breakdown)
+    def eos(self):
+        self.passes["eos"](self.rho, self.n, self.prm, self.prs)
+
+    def pair_force(self, name):
+        """The pressure_force or viscosity_force pass (the first packs the pressures)."""
+        if name == "pressure_force":
+            forces.pack_pressure(self.prs, self.n, self.pk, self.ch.dim)
+        self.passes[name](self.pos, self.vel, self.rho, self.prs, self.pk, self.n, self.nbr,
+                          self.off, self.nn, self.nr, self.ng, self.prm, self.acc_rows, self.ref,
+                          self.plan, self.tmax)
+
+    def external(self):
+        return forces.external_pass(self.acc_rows, self.vel, self.n, self.prm)
+
     def _step_phased(self, dt_rule):
         pt = self.phase_time
         clock = time.perf_counter
-        n, prm = self.n, self.prm
         t0 = clock()
         build = self.stale
         if build:
@@ -294,19 +330,14 @@ class Stepper:
         t1 = clock()
         self.density(build)
         t2 = clock()
-        self.passes["eos"](self.rho, n, prm, self.prs)
+        self.eos()
         t3 = clock()
-        forces.pack_pressure(self.prs, n, self.pk, self.ch.dim)
-        self.passes["pressure_force"](self.pos, self.vel, self.rho, self.prs, self.pk, n,
-                                      self.nbr, self.off, self.nn, self.nr, self.ng, prm,
-                                      self.acc_rows, self.ref, self.plan, self.tmax)
+        self.pair_force("pressure_force")
         t4 = clock()
-        visc = self.passes.get("viscosity_force")
-        if visc is not None:
-            visc(self.pos, self.vel, self.rho, self.prs, self.pk, n, self.nbr, self.off,
-                 self.nn, self.nr, self.ng, prm, self.acc_rows, self.ref, self.plan, self.tmax)
+        if "viscosity_force" in self.passes:
+            self.pair_force("viscosity_force")
         t5 = clock()
-        amax2, vmax2 = forces.external_pass(self.acc_rows, self.vel, n, prm)
+        amax2, vmax2 = self.external()
         dt = dt_rule(float(amax2), float(vmax2))
         t6 = clock()
         nbad = self.update(dt)
@@ -319,6 +350,41 @@ class Stepper:
         pt["external"] += t6 - t5
         pt["update"] += t7 - t6
         return dt, nbad
+
+    # -- compiling ---------------------------------------------------------
+    @classmethod
+    def empty(cls, ch: L.Choices, prm: np.ndarray, obstacles, phased: bool) -> "Stepper":
+        """A stepper with no particles: its passes are those of every stepper of these
+        choices (compiled_passes), and calling them computes nothing."""
+        z = np.zeros((ch.dim, 0), prm.dtype)
+        return cls(ch, prm, z, z, np.zeros(0, np.int64), 1, 8, obstacles, phased)
+
+    def scratch(self, phased: bool | None = None) -> "Stepper":
+        """An empty() stepper of this one's choices, precision and constants."""
+        return Stepper.empty(self.ch, self.prm, self.obst,
+                             self.phased if phased is None else phased)
+
+    def prepare(self) -> None:
+        """Before the first pass: compile the passes, over several processes when the
+        cache lacks them (precompile.py); compile_report says how."""
+        self.compile_report = precompile.prepare(self)
+
+    def compile_units(self) -> dict:
+        """The calls of a step that compile, in parts that can be compiled apart
+        (precompile.py): name -> a call as the step makes it. Run on a scratch() copy.
+        The phased step's two pair-force passes are one function compiled twice (one
+        cache index), so they stay one part."""
+        units = {"cells": self.sort_cells, "reorder": self.reorder, "search": self.search,
+                 "density": self.sum_density, "update": lambda: self.update(0.0)}
+        if self.phased:
+            units["eos"] = self.eos
+            units["pair_forces"] = lambda: [self.pair_force(k) for k in
+                                            ("pressure_force", "viscosity_force")
+                                            if k in self.passes]
+            units["external"] = self.external
+        else:
+            units["forces"] = self.forces
+        return units
 
     # -- state -------------------------------------------------------------
     def add_particles(self, pos, vel, first_id: int) -> int:

@@ -177,6 +177,7 @@ def test_freshly_compiled_and_cached_code_give_identical_output(tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["SPHSIM_CACHE_DIR"] = str(tmp_path / "cache")  # empty: the first run compiles
+    env["SPHSIM_COMPILE_WORKERS"] = "1"  # ... every pass in its own process
     scene = write_scene(tmp_path / "s.toml", small_scene(2))
     out = []
     for k in range(2):
