@@ -41,6 +41,17 @@ def set_threads(threads: int | None) -> None:
     numba.set_num_threads(threads)
 
 
+def compiling_note(sim) -> None:
+    """Say so (on stderr) when the first pass will compile: a cold start is silent for
+    tens of seconds otherwise."""
+    from . import precompile
+
+    if precompile.cold(sim.stepper):
+        k = precompile.workers()
+        click.echo(f"compiling  the solver for this scene's choices, in {k} process"
+                   f"{'es' if k > 1 else ''} (once: numba caches it for later runs)", err=True)
+
+
 def human_bytes(n: float) -> str:
     for unit in ("B", "KB", "MB", "GB", "TB"):
         if n < 1024 or unit == "TB":
@@ -180,6 +191,8 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
         check_output_path(path, overwrite)
     set_threads(threads)
     sim = Simulation(sc)
+    if not quiet:
+        compiling_note(sim)
     info = sim.summary()
     if not quiet:
         click.echo(summary_text(sim, info, path), err=True)
@@ -238,6 +251,7 @@ def check(scene, overrides):
 
     sc = load_scene(scene, list(overrides))
     sim = Simulation(sc)
+    compiling_note(sim)
     click.echo(summary_text(sim, sim.summary(), sc["output.path"]))
     click.echo("ok: the scene is valid")
 

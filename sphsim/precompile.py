@@ -15,7 +15,7 @@ fails or is killed costs only time (this process then compiles what is missing a
 first call). A marker file per set of choices (in the cache folder, keyed also by the
 CPU numba compiles for) says the cache holds them: a warm start checks one file and
 starts no process. SPHSIM_COMPILE_WORKERS sets the number of processes (1: compile in
-this process only, as before; default: the cores this process may use, at most 4).
+this process only; default: the cores this process may use, at most 4).
 """
 
 from __future__ import annotations
@@ -96,13 +96,19 @@ def marker(stepper) -> Path | None:
     return d / "sphsim-compiled" / hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
+def cold(stepper) -> bool:
+    """Whether the stepper's first pass will compile (its marker is missing)."""
+    mark = marker(stepper)
+    return mark is not None and not mark.exists()
+
+
 def prepare(stepper) -> dict:
     """Compile the stepper's passes, over several processes where the cache lacks them
     (the module docstring). Returns what was done (Stepper.compile_report)."""
     t0 = time.perf_counter()
     mark = marker(stepper)
     k = workers()
-    if mark is None or mark.exists() or k < 2:
+    if mark is None or mark.exists():
         return dict(processes=1, shares=[], failed=[], errors=[], seconds=0.0)
     scratch = stepper.scratch()
     units = scratch.compile_units()

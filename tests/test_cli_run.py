@@ -183,9 +183,11 @@ def test_freshly_compiled_and_cached_code_give_identical_output(tmp_path):
     for k in range(2):
         path = tmp_path / f"c{k}.h5"
         proc = subprocess.run(sphsim_command() + ["run", str(scene), "--out", str(path), "--threads", "1",
-                                                  "--max-steps", "40", "-q"],
+                                                  "--max-steps", "40"],
                               capture_output=True, text=True, timeout=600, env=env)
         assert proc.returncode == 0, proc.stderr
+        # the cold start says it compiles (and in how many processes); the warm one does not
+        assert ("compiling  the solver for this scene's choices, in 1 process " in proc.stderr) == (k == 0)
         out.append(read_frames(path))
     assert any((tmp_path / "cache").rglob("*.nbi"))  # the second run had a cache to load
     assert_same_frames(out[1], out[0])
