@@ -253,12 +253,13 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                 if 0 <= c < nchunk:
                     if HALF and not accumulate and colour == 0:
                         a, b = written_range(c, NC, size, n)
-                        for i in range(a, b):
+                        for i in range(np.uint64(a), np.uint64(b)):
                             acc[i, 0] = z
                             acc[i, 1] = z
                             if DIM == 3:
                                 acc[i, 2] = z
-                    for i in range(c * size, min(n, (c + 1) * size)):
+                    # (unsigned: no negative-index test per access; benchmarks/PERF_LOG.md #31)
+                    for i in range(np.uint64(c * size), np.uint64(min(n, (c + 1) * size))):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
@@ -302,7 +303,7 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                     a, b = finished_range(t, NC, size, nchunk, n)
                     tam = z
                     tvm = z
-                    for i in range(a, b):
+                    for i in range(np.uint64(a), np.uint64(b)):
                         a2, v2 = add_gravity(acc, vel, i, prm, DIM)
                         tam = max(tam, a2)
                         tvm = max(tvm, v2)

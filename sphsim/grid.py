@@ -675,9 +675,12 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                 if 0 <= c < nchunk:
                     if HALF and colour == 0:
                         a, b = written_range(c, NC, size, n)
-                        for i in range(a, b):
+                        for i in range(np.uint64(a), np.uint64(b)):
                             rho[i] = z
-                    for i in range(c * size, min(n, (c + 1) * size)):
+                    # unsigned: numba tests a signed index for a negative value on every
+                    # access (a dozen per particle here); the pass took 0.74-0.80x as long
+                    # without them at 100,000 particles (benchmarks/PERF_LOG.md #31)
+                    for i in range(np.uint64(c * size), np.uint64(min(n, (c + 1) * size))):
                         xi = pos[0, i]
                         yi = pos[1, i]
                         zi = pos[2, i] if DIM == 3 else z
@@ -705,7 +708,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                             rho[i] = acc + w0
                 if colour == NC - 1:  # the chunks whose sums are now complete (chunk_tasks)
                     a, b = finished_range(t, NC, size, nchunk, n)
-                    for i in range(a, b):
+                    for i in range(np.uint64(a), np.uint64(b)):
                         r = mc * rho[i]
                         rho[i] = r
                         p = z

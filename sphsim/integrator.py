@@ -48,6 +48,10 @@ def build_update_pass(ch: L.Choices):
         vmax2 = prm[L.VMAX2]
         rhomax = prm[L.RHOMAX]
         near = prm[L.HC] + prm[L.HC]
+        # the domain's bounds, read once (in the loop every store to pos or vel would
+        # make LLVM reload them: it cannot tell the arrays apart)
+        dl0, dl1, dl2 = prm[L.DLO], prm[L.DLO + 1], prm[L.DLO + 2]
+        dh0, dh1, dh2 = prm[L.DHI], prm[L.DHI + 1], prm[L.DHI + 2]
         size = (n + NCHUNK - 1) // NCHUNK
         for c in prange(NCHUNK):
             dmax = z
@@ -58,14 +62,16 @@ def build_update_pass(ch: L.Choices):
             hi0 = -inf
             hi1 = -inf
             hi2 = -inf
-            for i in range(c * size, min(n, (c + 1) * size)):
+            # an unsigned index: no test for a negative index on each of the ~20 array
+            # accesses per particle (benchmarks/PERF_LOG.md #31)
+            for i in range(np.uint64(c * size), np.uint64(min(n, (c + 1) * size))):
                 v2 = z
                 ok = True
                 for a in range(DIM):
                     v = vel[a, i] + acc[i, a] * dt
                     x = pos[a, i] + v * dt
-                    lo = prm[L.DLO + a]
-                    hi = prm[L.DHI + a]
+                    lo = dl0 if a == 0 else (dl1 if a == 1 else dl2)
+                    hi = dh0 if a == 0 else (dh1 if a == 1 else dh2)
                     if PER[a]:
                         if x < lo or x >= hi:
                             x = lo + (x - lo) - (hi - lo) * np.floor((x - lo) / (hi - lo))
@@ -129,7 +135,9 @@ def build_update_pass(ch: L.Choices):
                         dh = d
                     elif MIRROR:
                         m = abs(d)
-                        w = (ref[a, i] - prm[L.DLO + a] < near) | (prm[L.DHI + a] - ref[a, i] < near)
+                        lo = dl0 if a == 0 else (dl1 if a == 1 else dl2)
+                        hi = dh0 if a == 0 else (dh1 if a == 1 else dh2)
+                        w = (ref[a, i] - lo < near) | (hi - ref[a, i] < near)
                         dl = -m if w else d
                         dh = m if w else d
                     if a == 0:  # (the loop over a is unrolled: these tests fold away)
