@@ -115,13 +115,19 @@ def prepare(stepper) -> dict:
     shares = share(units, k)
     job = dict(ch=tuple(stepper.ch), prm=stepper.prm, obst=stepper.obst, phased=stepper.phased)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(_cache_dir()), SPHSIM_COMPILE_WORKERS="1")
-    root = str(Path(__file__).resolve().parents[1])  # (where this sphsim is imported from)
+    # the helper must import this very sphsim: numba keys its cache by the source files'
+    # paths, so another copy (a source tree in the working folder, found first by
+    # `python -m`) would compile into entries this process never reads. It starts in
+    # the folder that holds this package, and checks (_helper)
+    here = Path(__file__).resolve().parent
+    root = str(here.parent)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    job["package"] = str(here)
     helpers = []
     for part in shares[1:]:
         try:
             err = tempfile.TemporaryFile()
-            p = subprocess.Popen([sys.executable, "-m", "sphsim.precompile"], env=env,
+            p = subprocess.Popen([sys.executable, "-m", "sphsim.precompile"], env=env, cwd=root,
                                  stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err)
         except OSError:
             err.close()
@@ -165,6 +171,10 @@ def _helper() -> None:
     from .step import Stepper
 
     job = pickle.loads(sys.stdin.buffer.read())
+    here = str(Path(__file__).resolve().parent)
+    if here != job["package"]:
+        sys.exit(f"sphsim.precompile: this helper imported the sphsim in {here}, not the one "
+                 f"in {job['package']}; nothing compiled")
     st = Stepper.empty(Choices(*job["ch"]), job["prm"], job["obst"], job["phased"])
     units = st.compile_units()
     for name in job["units"]:

@@ -126,15 +126,26 @@ def test_cold_start_compiles_in_two_processes_and_runs_the_same(tmp_path):
     env.update(SPHSIM_CACHE_DIR=str(tmp_path / "cache"), SPHSIM_COMPILE_WORKERS="2",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p))
     text = toml_text(small_scene(2))
+    # run from a folder holding another `sphsim` (as a source checkout does next to an
+    # installed package): the helper must still import the parent's, whose cache entries
+    # the parent reads (numba keys them by the source files' paths)
+    work = tmp_path / "work"
+    (work / "sphsim").mkdir(parents=True)
+    (work / "sphsim" / "__init__.py").write_text("raise ImportError('the decoy sphsim')\n")
+    child = tmp_path / "bin" / "child.py"
+    child.parent.mkdir()
+    child.write_text(_CHILD)
     runs = []
     for k in range(2):
-        proc = subprocess.run([sys.executable, "-c", _CHILD, str(tmp_path / f"s{k}.npy")],
-                              input=text, capture_output=True, text=True, timeout=600, env=env)
+        proc = subprocess.run([sys.executable, str(child), str(tmp_path / f"s{k}.npy")],
+                              input=text, capture_output=True, text=True, timeout=600, env=env,
+                              cwd=work)
         assert proc.returncode == 0, proc.stderr
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     cold, warm = runs
     rep = cold["report"]
-    assert rep["processes"] == 2 and rep["failed"] == [] and len(rep["shares"]) == 2
+    assert rep["processes"] == 2 and len(rep["shares"]) == 2
+    assert rep["failed"] == [], rep["errors"]
     assert list((tmp_path / "cache").rglob("sphsim-compiled/*"))  # the marker
     here, helper = rep["shares"]
     for name in cold["misses"]:
