@@ -34,9 +34,10 @@ import numpy as np
 from .errors import InputError
 
 WORKERS = 4  # at most this many processes by default (the largest part bounds the gain)
-# the parts' usual compile times (s, 2-core Xeon 2.0 GHz, numba 0.68): for sharing them out
+# the parts' usual compile times (s, the 3D dam break, 2-core Xeon 2.0 GHz, numba 0.68;
+# "cells" includes a process's first compile): for sharing them out
 COST = {"search": 10.0, "forces": 8.5, "density": 6.5, "update": 4.5, "cells": 4.0,
-        "reorder": 2.0, "pair_forces": 15.0, "eos": 1.0, "external": 2.3}
+        "reorder": 0.8, "pair_forces": 15.0, "eos": 1.0, "external": 2.3}
 HELPER_START = 1.5  # s a helper process takes to start (Python, numpy, numba)
 TIMEOUT = 900.0  # s to wait for a helper before compiling its share here
 
