@@ -50,8 +50,8 @@ def build_update_pass(ch: L.Choices):
         near = prm[L.HC] + prm[L.HC]
         # the domain's bounds, read once (in the loop every store to pos or vel would
         # make LLVM reload them: it cannot tell the arrays apart)
-        dl0, dl1, dl2 = prm[L.DLO], prm[L.DLO + 1], prm[L.DLO + 2]
-        dh0, dh1, dh2 = prm[L.DHI], prm[L.DHI + 1], prm[L.DHI + 2]
+        lows = (prm[L.DLO], prm[L.DLO + 1], prm[L.DLO + 2])
+        highs = (prm[L.DHI], prm[L.DHI + 1], prm[L.DHI + 2])
         size = (n + NCHUNK - 1) // NCHUNK
         for c in prange(NCHUNK):
             dmax = z
@@ -70,8 +70,8 @@ def build_update_pass(ch: L.Choices):
                 for a in range(DIM):
                     v = vel[a, i] + acc[i, a] * dt
                     x = pos[a, i] + v * dt
-                    lo = dl0 if a == 0 else (dl1 if a == 1 else dl2)
-                    hi = dh0 if a == 0 else (dh1 if a == 1 else dh2)
+                    lo = lows[a]
+                    hi = highs[a]
                     if PER[a]:
                         if x < lo or x >= hi:
                             x = lo + (x - lo) - (hi - lo) * np.floor((x - lo) / (hi - lo))
@@ -104,9 +104,9 @@ def build_update_pass(ch: L.Choices):
                             for a in range(DIM):  # nearest face that opens into the domain
                                 dlo = pos[a, i] - obst[b, 0, a]
                                 dhi = obst[b, 1, a] - pos[a, i]
-                                if dlo < best and (PER[a] or obst[b, 0, a] - delta > prm[L.DLO + a]):
+                                if dlo < best and (PER[a] or obst[b, 0, a] - delta > lows[a]):
                                     best, ba, bs = dlo, a, 0
-                                if dhi < best and (PER[a] or obst[b, 1, a] + delta < prm[L.DHI + a]):
+                                if dhi < best and (PER[a] or obst[b, 1, a] + delta < highs[a]):
                                     best, ba, bs = dhi, a, 1
                             if best == np.inf:
                                 pass  # the obstacle fills the domain across: nothing to do
@@ -129,15 +129,13 @@ def build_update_pass(ch: L.Choices):
                     dl = d
                     dh = d
                     if PER[a]:
-                        span = prm[L.DHI + a] - prm[L.DLO + a]
+                        span = highs[a] - lows[a]
                         d -= span * np.rint(d / span)
                         dl = d
                         dh = d
                     elif MIRROR:
                         m = abs(d)
-                        lo = dl0 if a == 0 else (dl1 if a == 1 else dl2)
-                        hi = dh0 if a == 0 else (dh1 if a == 1 else dh2)
-                        w = (ref[a, i] - lo < near) | (hi - ref[a, i] < near)
+                        w = (ref[a, i] - lows[a] < near) | (highs[a] - ref[a, i] < near)
                         dl = -m if w else d
                         dh = m if w else d
                     if a == 0:  # (the loop over a is unrolled: these tests fold away)

@@ -119,10 +119,10 @@ def prepare(stepper) -> dict:
     # the helper must import this very sphsim: numba keys its cache by the source files'
     # paths, so another copy (a source tree in the working folder, found first by
     # `python -m`) would compile into entries this process never reads. It starts in
-    # the folder that holds this package, and checks (_helper)
+    # the folder that holds this package (first on its path under `-m`), and checks
+    # (_helper)
     here = Path(__file__).resolve().parent
     root = str(here.parent)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     job["package"] = str(here)
     helpers = []
     for part in shares[1:]:

@@ -359,10 +359,9 @@ class Stepper:
         z = np.zeros((ch.dim, 0), prm.dtype)
         return cls(ch, prm, z, z, np.zeros(0, np.int64), 1, 8, obstacles, phased)
 
-    def scratch(self, phased: bool | None = None) -> "Stepper":
+    def scratch(self) -> "Stepper":
         """An empty() stepper of this one's choices, precision and constants."""
-        return Stepper.empty(self.ch, self.prm, self.obst,
-                             self.phased if phased is None else phased)
+        return Stepper.empty(self.ch, self.prm, self.obst, self.phased)
 
     def prepare(self) -> None:
         """Before the first pass: compile the passes, over several processes when the
