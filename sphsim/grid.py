@@ -32,6 +32,8 @@ from .jit import inline, jit, pjit
 from .simd import LANES, scan16_2d, scan16_3d
 from .eos import pressure
 
+assert L.REACH == 1  # scan_open visits the 3^dim cells around a point
+
 NCHUNK = 64  # fixed chunking of the update pass's parallel reduction (thread-count independent)
 
 
@@ -260,21 +262,111 @@ def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
 
 
 @jit
-def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2,
-               UPPER, VEC):
-    """Append to row i of nbr (the entries from nbr[base] on) every particle j closer
-    than the list cutoff to the point (px, py, pz) (the minimum image on periodic axes),
-    as j | tag, from slot k on; returns the new count (which may pass the row's end: then
-    kl, the row's last slot, is overwritten and the caller plans the rows anew). Only the cells
-    within the cutoff are visited: whole layers and rows are culled by their distance,
-    and the cells of a row along x within the remaining distance are one contiguous
-    range of the sorted order. The point may lie outside the grid (a particle's
-    mirror image across a wall): cells are clipped to the grid. With UPPER (no
-    periodic axes; the point is particle i) only the particles j > i: the cells are
-    visited in the order of their index, so the layers and rows of cells below i's
-    are skipped and the rest of the scan starts after i, and the row comes out
-    ascending. With VEC (no periodic axes, an AVX-512 CPU) the candidates of a row are
-    tested sixteen at a time (simd.py) while the row has room for a whole block."""
+def face_gaps(p, o, inv):
+    """A point's cell along one axis, floor((p - o) inv) (outside the grid for a mirror
+    image), and its squared distances to that cell's lower and upper faces (m^2)."""
+    t = (p - o) * inv
+    tf = np.floor(t)
+    f = t - tf
+    w = 1 / inv
+    lo = f * w
+    hi = (1 - f) * w
+    return int(tf), lo * lo, hi * hi
+
+
+@inline
+def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, UPPER, VEC):
+    """Append to row i of nbr (the entries from nbr[base] on) every particle j closer than
+    the list cutoff to the point (px, py, pz), as j | tag, from slot k on, in a domain
+    without periodic axes; returns the new count (which may pass the row's end: then kl,
+    the row's last slot, is overwritten and the caller plans the rows anew).
+
+    Cells are at least the cutoff wide, so the candidates lie in the 3^dim cells around
+    the point's own; a row of them along x is one contiguous range of the sorted order.
+    Rows farther than the cutoff are skipped and a row's first or last cell dropped by
+    comparing the squared distances from the point to its cell's faces with what is
+    left of the squared cutoff: no square root, floor or conversion per row (with them
+    the culling was a fifth of the search). The point may lie outside the grid (a
+    particle's mirror image across a wall): cells are clipped to the grid. With UPPER
+    (the point is particle i) only the particles j > i: the cells are visited in the
+    order of their index, so the layers and rows of cells below i's are skipped and the
+    rest of the scan starts after i, and the row comes out ascending. With VEC (an
+    AVX-512 CPU) a row's candidates are tested sixteen at a time (simd.py) when the row
+    has room for all of them. Inlined (numba's IR inliner) at both of the search's call
+    sites: as a call (two dozen arguments, each array a structure) the search took 1.35x
+    as long (benchmarks/PERF_LOG.md #32)."""
+    nx, ny, nz = gi[0], gi[1], gi[2]
+    hc2 = prm[L.HC2]
+    # the culling's reach a little beyond the cutoff (it may visit a cell more, never one
+    # less: the candidates' own test, r^2 < hc2 in the solver's precision, makes the list)
+    reach2 = np.float64(hc2) * (1 + 1e-5)
+    cx, xl2, xh2 = face_gaps(px, gf[0], gf[3])
+    cy, yl2, yh2 = face_gaps(py, gf[1], gf[4])
+    cz, zl2, zh2 = 0, 0.0, 0.0
+    if DIM == 3:
+        cz, zl2, zh2 = face_gaps(pz, gf[2], gf[5])
+    jmin = np.uint64(i + 1) if UPPER else np.uint64(0)
+    za = max(cz - 1, 0)
+    zb = min(cz + 1, nz - 1) if DIM == 3 else 0
+    ya = max(cy - 1, 0)
+    yb = min(cy + 1, ny - 1)
+    cyi = 0
+    if UPPER:  # i's own cell (cell_coord, as the binning: i lies in the grid)
+        cyi = cell_coord(py, gf[1], gf[4], ny)
+        if DIM == 3:
+            za = max(za, cell_coord(pz, gf[2], gf[5], nz))
+    for cz_ in range(za, zb + 1):
+        gz2 = 0.0
+        if DIM == 3:
+            gz2 = zl2 if cz_ < cz else (zh2 if cz_ > cz else 0.0)
+        y0 = ya
+        if UPPER and (DIM == 2 or cz_ == za):  # i's own layer: the rows from i's on
+            y0 = max(ya, cyi)
+        for cy_ in range(y0, yb + 1):
+            rem = reach2 - gz2 - (yl2 if cy_ < cy else (yh2 if cy_ > cy else 0.0))
+            if rem <= 0:  # this row of cells lies beyond the cutoff
+                continue
+            xa = max(cx - 1 if xl2 < rem else cx, 0)
+            xb = min(cx + 1 if xh2 < rem else cx, nx - 1)
+            if xa > xb:
+                continue
+            row = (cz_ * ny + cy_) * nx
+            # unsigned indices: a signed one gets numba's negative-index wraparound
+            # test per load, which cost a fifth of the search (benchmarks/PERF_LOG.md)
+            j0 = max(np.uint64(cstart[row + xa]), jmin)
+            end = np.uint64(cstart[row + xb + 1])
+            # with room for the whole row, sixteen at a time (the loop's test then does
+            # not wait on the count)
+            if VEC and j0 < end and np.uint64(k) + (end - j0) + np.uint64(LANES) <= np.uint64(kl):
+                while j0 < end:
+                    at = base + np.uint64(k)
+                    if DIM == 3:
+                        k += scan16_3d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
+                    else:
+                        k += scan16_2d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
+                    j0 += np.uint64(LANES)
+            for j in range(j0, end):
+                dx = px - pos[0, j]
+                dy = py - pos[1, j]
+                if DIM == 3:
+                    dz = pz - pos[2, j]
+                    r2 = dx * dx + dy * dy + dz * dz
+                else:
+                    r2 = dx * dx + dy * dy
+                # branch-free compaction: write always, advance if inside
+                nbr[base + np.uint64(min(k, kl))] = np.int32(j) | tag
+                k += r2 < hc2
+    return k
+
+
+@jit
+def scan_point(pos, px, py, pz, tag, base, k, kl, nbr, cstart, gi, gf, prm, DIM, P0, P1, P2):
+    """scan_open with periodic axes: every particle j closer than the list cutoff to the
+    point (px, py, pz) by the minimum image, i itself included (the caller drops it).
+    Whole layers and rows are culled by their distance, and the cells of a row along x
+    within the remaining distance are one contiguous range of the sorted order (on a
+    periodic x axis, cell by cell). The candidates are tested one at a time (the
+    minimum image is scalar only)."""
     nx, ny, nz = gi[0], gi[1], gi[2]
     hc2 = prm[L.HC2]
     lx = prm[L.DHI] - prm[L.DLO]  # periodic lengths in the solver's precision
@@ -306,10 +398,6 @@ def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
             zb = min(zb, nz - 1)
         elif zb - za + 1 >= nz:
             za, zb, allz = 0, nz - 1, True
-    jmin = np.uint64(i + 1) if UPPER else np.uint64(0)
-    cyi = cell_coord(py, gf[1], gf[4], ny)
-    if UPPER and DIM == 3:
-        za = max(za, cell_coord(pz, gf[2], gf[5], nz))
     for czu in range(za, zb + 1):
         czz = czu
         gz = ty * 0  # distance from the point to this layer of cells along z
@@ -318,10 +406,7 @@ def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
                 czz = (czu % nz + nz) % nz
             if not allz:
                 gz = max(max(czu - tz, tz - (czu + 1)), gz) * csz
-        y0 = ya
-        if UPPER and (DIM == 2 or czu == za):  # i's own layer: the rows from i's on
-            y0 = max(ya, cyi)
-        for cyu in range(y0, yb + 1):
+        for cyu in range(ya, yb + 1):
             cyy = (cyu % ny + ny) % ny if P1 else cyu
             gy = ty * 0
             if not ally:
@@ -348,19 +433,7 @@ def scan_point(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
                 else:
                     s = cstart[row + xa]
                     e = cstart[row + xb + 1]
-                # unsigned indices: a signed one gets numba's negative-index wraparound
-                # test per load, which cost a fifth of the search (benchmarks/PERF_LOG.md)
-                j0 = max(np.uint64(s), jmin)
-                end = np.uint64(e)
-                if VEC:
-                    while j0 < end and k + LANES <= kl:
-                        at = base + np.uint64(k)
-                        if DIM == 3:
-                            k += scan16_3d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
-                        else:
-                            k += scan16_2d(pos, j0, end, px, py, pz, hc2, nbr, at, tag)
-                        j0 += np.uint64(LANES)
-                for j in range(j0, end):
+                for j in range(np.uint64(s), np.uint64(e)):
                     dx = px - pos[0, j]
                     dy = py - pos[1, j]
                     dz = pz - pos[2, j] if DIM == 3 else dx - dx
@@ -391,7 +464,7 @@ def build_search_pass(ch: L.Choices):
     MIRROR = ch.mirror
     JBITS = L.JBITS
     HALF = L.half_pairs(ch)
-    VEC = simd.AVAILABLE and not (P0 or P1 or P2)  # (the minimum image is scalar only)
+    VEC = simd.AVAILABLE  # (only without periodic axes: the minimum image is scalar only)
 
     @pjit
     def search_pass(pos, n, cstart, gi, gf, prm, nbr, off, need, nl, nr, ref, reg, size):
@@ -426,8 +499,12 @@ def build_search_pass(ch: L.Choices):
                 if DIM == 3:
                     ref[2, i] = zi
                 # with half pairs the particles j > i (ascending), else all but i itself
-                k = scan_point(pos, xi, yi, zi, 0, i, base, 0, kl, nbr, cstart, gi, gf, prm, DIM,
-                               P0, P1, P2, HALF, VEC)
+                if HALF:
+                    k = scan_open(pos, xi, yi, zi, 0, i, base, 0, kl, nbr, cstart, gi, gf, prm,
+                                  DIM, True, VEC)
+                else:
+                    k = scan_point(pos, xi, yi, zi, 0, base, 0, kl, nbr, cstart, gi, gf, prm, DIM,
+                                   P0, P1, P2)
                 kr = min(k, kcap)
                 dropped = 0  # i itself, taken out of a row that held it
                 if HALF:
@@ -456,9 +533,13 @@ def build_search_pass(ch: L.Choices):
                     mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
                     S = mask
                     while S != 0:  # the nonempty subsets of mask
-                        k = scan_point(pos, mx if S & 1 else xi, my if S & 2 else yi,
-                                       mz if S & 4 else zi, S << JBITS, i, base, k, kl, nbr,
-                                       cstart, gi, gf, prm, DIM, P0, P1, P2, False, VEC)
+                        px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
+                        if HALF:
+                            k = scan_open(pos, px, py, pz, S << JBITS, i, base, k, kl, nbr,
+                                          cstart, gi, gf, prm, DIM, False, VEC)
+                        else:
+                            k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
+                                           gi, gf, prm, DIM, P0, P1, P2)
                         S = (S - 1) & mask
                 nl[i] = min(k, kcap)
                 # a row that filled the region's room had its last entry overwritten by

@@ -2,7 +2,7 @@
 the force pass over a row's real neighbours.
 
 Search. A row of cells along x is one contiguous range of the sorted particles
-(grid.scan_point), so its candidates' coordinates are contiguous in each row of
+(grid.scan_open), so its candidates' coordinates are contiguous in each row of
 `pos`: sixteen of them load as one vector per axis, with no gathers. The
 distances are computed in the scalar loop's order (dy dy, then dx dx and dz dz
 added by fused multiply-adds), so a pair falls on the same side of the cutoff
@@ -79,7 +79,7 @@ def _scan16_codegen(dim):
     def codegen(context, builder, signature, args):
         if not AVAILABLE:
             # never called there (the search's VEC is False), but compiled all the same
-            # (scan_point takes VEC as an argument): no x86-only intrinsic in the code,
+            # (scan_open takes VEC as an argument): no x86-only intrinsic in the code,
             # which would not compile on another CPU
             return ir.Constant(_i64, 0)
         pos_t, nbr_t = signature.args[0], signature.args[7]
