@@ -32,7 +32,7 @@ from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point
                    walls_of, written_range)
 from .jit import inline, jit, pjit
 from .kernels import lap_visc
-from .simd import ACC_SLOTS, F8, force8_3d, force8_3d_visc
+from .simd import ACC_SLOTS, force8_3d, force8_3d_visc
 
 
 PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
@@ -171,9 +171,12 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
 def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm,
                    MUELLER):
     """force_segment's real entries 0:b of a row in 3D with Wendland C2's gradient, each
-    pair once, eight entries at a time (simd.force8_3d[_visc]: the same terms, their sum
-    a fixed tree over the lanes; pk and acc flat, as there)."""
+    pair once, eight entries at a time (simd.force8_3d[_visc], one call for the whole
+    segment: the same terms, summed lane by lane over the blocks, then over the lanes as
+    a fixed tree; pk and acc flat, as there)."""
     z = prm[L.ZERO]
+    if b == 0:  # (the intrinsic runs at least one block)
+        return z, z, z
     m = prm[L.MASS]
     eps = prm[L.EPS]
     h = prm[L.H]
@@ -183,25 +186,12 @@ def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, ac
     gw4 = prm[L.GW4]
     tiny = prm[L.TINY]
     tiny2 = prm[L.TINY2]
-    ax = z
-    ay = z
-    az = z
-    row = np.uint64(base)
-    k = np.uint64(0)
-    while k < np.uint64(b):
-        cnt = min(np.uint64(b) - k, np.uint64(F8))
-        if MUELLER:
-            tx, ty, tz = force8_3d_visc(pk, acc, nbr, row + k, cnt, i, xi, yi, zi, vxi, vyi,
-                                        vzi, pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny,
-                                        tiny2, L.JMASK)
-        else:
-            tx, ty, tz = force8_3d(pk, acc, nbr, row + k, cnt, i, xi, yi, zi, vxi, vyi, vzi,
-                                   pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK)
-        ax += tx
-        ay += ty
-        az += tz
-        k += np.uint64(F8)
-    return ax, ay, az
+    if MUELLER:
+        return force8_3d_visc(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi,
+                              vyi, vzi, pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2,
+                              L.JMASK)
+    return force8_3d(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi, vyi, vzi,
+                     pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK)
 
 
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,

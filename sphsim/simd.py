@@ -15,10 +15,14 @@ Forces. Eight neighbours at a time: each one's packed row (forces.PACK_WIDTH = 8
 slots) loads as one vector and the eight are transposed (shuffles, no gathers:
 gathers measured slower than scalar loads on the AMD machine of
 benchmarks/PERF_LOG.md), the pair terms are computed in vectors, and each lane's
-term is subtracted from its neighbour's 4-slot acceleration row. Generic LLVM
-vector code (no x86-only intrinsic), so every CPU runs it; the scalar loop pays
-each pair's chain of arithmetic in turn (about 31 cycles per pair on a 2.0 GHz
-Skylake).
+term is subtracted from its neighbour's 4-slot acceleration row. One call runs the
+whole segment (the loop is in the IR): the sums stay in vectors from block to block
+and the splatted constants are set up once, and each lane's j is loaded as a scalar
+rather than extracted from the vector of entries (the extracts crowded the shuffle
+port the transpose needs): 0.81x of one call per block (benchmarks/PERF_LOG.md #33).
+Generic LLVM vector code (no x86-only intrinsic), so every CPU runs it; the scalar
+loop pays each pair's chain of arithmetic in turn (about 31 cycles per pair on a
+2.0 GHz Skylake).
 
 numba cannot express either (the packing carries the count from lane to lane;
 numba has no vector types), so they are written in LLVM IR through numba's
@@ -196,65 +200,87 @@ def _force8(context, builder, signature, args, viscous):
         return _shuffle(builder, a, b, mask)
 
     lanes = ir.Constant(vi, list(range(F8)))
-    live = builder.icmp_signed("<", lanes, splat(builder.trunc(cnt, _i32), vi))
-    # the entries (masked: the lanes past the segment read nothing), then j; a dead
-    # lane takes lane 0's j (always live) and adds zero to it after lane 0 has
+    zero = ir.Constant(vf, [0.0] * F8)
     eload = _declare(module, "llvm.masked.load.v8i32.p0", vi,
                      [ir.PointerType(vi), _i32, vb, vi])
-    eaddr = builder.add(builder.ptrtoint(nba.data, _i64), builder.mul(at, ir.Constant(_i64, 4)))
+    fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
+    sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
+    nbase = builder.ptrtoint(nba.data, _i64)
+    pkbase = builder.ptrtoint(pka.data, _i64)
+    accbase = builder.ptrtoint(acca.data, _i64)
+    jm32 = builder.trunc(jmask, _i32)
+    # loop-invariant splats
+    XI, YI, ZI, VXI, VYI, VZI = (splat(v) for v in (xi, yi, zi, vxi, vyi, vzi))
+    PI, RINVI, M, EPS, H, CL, IH, ONE, GW4 = (splat(v) for v in (pi, rinvi, m, eps, h, cl, ih,
+                                                                  one, gw4))
+    TINY, TINY2 = splat(tiny), splat(tiny2)
+    NTINY = builder.fsub(zero, TINY)
+    I32 = splat(builder.trunc(i, _i32), vi)
+    c8 = ir.Constant(_i64, F8)
+    entry = builder.block
+    loop = builder.append_basic_block("force8.loop")
+    done = builder.append_basic_block("force8.done")
+    builder.branch(loop)
+    builder.position_at_end(loop)
+    k = builder.phi(_i64)
+    sums = [builder.phi(vf) for _ in range(3)]
+    k.add_incoming(ir.Constant(_i64, 0), entry)
+    for s_ in sums:
+        s_.add_incoming(zero, entry)
+    left = builder.sub(cnt, k)
+    left = builder.select(builder.icmp_unsigned("<", left, c8), left, c8)
+    live = builder.icmp_signed("<", lanes, splat(builder.trunc(left, _i32), vi))
+    row = builder.add(at, k)
+    eaddr = builder.add(nbase, builder.mul(row, ir.Constant(_i64, 4)))
     ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)), ir.Constant(_i32, 4),
                                live, ir.Constant(vi, [0] * F8)])
-    j = builder.and_(ent, splat(builder.trunc(jmask, _i32), vi))
-    j = builder.select(live, j, splat(builder.extract_element(j, ir.Constant(_i32, 0)), vi))
-    # each lane's packed row: one vector load, then the transpose into the slots
-    pkbase = builder.ptrtoint(pka.data, _i64)
+    j = builder.and_(ent, splat(jm32, vi))
+    # each lane's j also as a scalar load (not extracted from the vector: the extracts
+    # crowd the shuffle port the transpose needs); a dead lane takes lane 0's entry
     rows, js = [], []
     for lane in range(F8):
-        jl = builder.zext(builder.extract_element(j, ir.Constant(_i32, lane)), _i64)
+        li = ir.Constant(_i64, lane)
+        idx = builder.select(builder.icmp_unsigned("<", li, left), builder.add(row, li), row)
+        ep = builder.inttoptr(builder.add(nbase, builder.mul(idx, ir.Constant(_i64, 4))),
+                              ir.PointerType(_i32))
+        el = builder.load(ep)
+        el.align = 4
+        jl = builder.zext(builder.and_(el, jm32), _i64)
         js.append(jl)
         addr = builder.add(pkbase, builder.mul(jl, ir.Constant(_i64, F8 * size)))
         ld = builder.load(builder.inttoptr(addr, ir.PointerType(vf)))
         ld.align = size
         rows.append(ld)
     xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
-    fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
-    sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
-    dx = builder.fsub(splat(xi), xj)
-    dy = builder.fsub(splat(yi), yj)
-    dz = builder.fsub(splat(zi), zj)
+    dx = builder.fsub(XI, xj)
+    dy = builder.fsub(YI, yj)
+    dz = builder.fsub(ZI, zj)
     r2 = builder.call(fma, [dz, dz, builder.call(fma, [dx, dx, builder.fmul(dy, dy)])])
-    inv = builder.fmul(splat(rinvi), rinvj)
-    # coincident particles (r^2 <= tiny^2): a tiny separation along x, sign by index
-    far = builder.fcmp_ordered(">", r2, splat(tiny2))
-    zero = ir.Constant(vf, [0.0] * F8)
-    above = builder.icmp_unsigned(">", splat(builder.trunc(i, _i32), vi), j)
-    sx = builder.select(above, splat(tiny), builder.fsub(zero, splat(tiny)))
+    inv = builder.fmul(RINVI, rinvj)
+    far = builder.fcmp_ordered(">", r2, TINY2)
+    above = builder.icmp_unsigned(">", I32, j)
+    sx = builder.select(above, TINY, NTINY)
     dx = builder.select(far, dx, sx)
     dy = builder.select(far, dy, zero)
     dz = builder.select(far, dz, zero)
-    r = builder.select(far, builder.call(sqrt, [r2]), splat(tiny))
-    # pressure: Wendland C2's gradient over r, 20 C (1 - q)^3 / h^2 (forces.grad_over_r)
-    q = builder.fmul(r, splat(ih))
-    q = builder.select(builder.fcmp_ordered("<", q, splat(one)), q, splat(one))
-    d = builder.fsub(splat(one), q)
-    g = builder.fmul(builder.fmul(builder.fmul(splat(gw4), d), d), d)
-    f = builder.fmul(builder.fmul(builder.fmul(splat(m), builder.fadd(splat(pi), pj)), inv), g)
+    r = builder.select(far, builder.call(sqrt, [r2]), TINY)
+    q = builder.fmul(r, IH)
+    q = builder.select(builder.fcmp_ordered("<", q, ONE), q, ONE)
+    d = builder.fsub(ONE, q)
+    g = builder.fmul(builder.fmul(builder.fmul(GW4, d), d), d)
+    f = builder.fmul(builder.fmul(builder.fmul(M, builder.fadd(PI, pj)), inv), g)
     tx = builder.fmul(f, dx)
     ty = builder.fmul(f, dy)
     tz = builder.fmul(f, dz)
-    if viscous:  # Mueller's viscosity: eps m / (rho_i rho_j) lap W v_ij
-        fv = builder.fmul(builder.fmul(builder.fmul(splat(eps), splat(m)), inv),
-                          builder.fmul(splat(cl), builder.fsub(splat(h), r)))
-        tx = builder.call(fma, [fv, builder.fsub(vxj, splat(vxi)), tx])
-        ty = builder.call(fma, [fv, builder.fsub(vyj, splat(vyi)), ty])
-        tz = builder.call(fma, [fv, builder.fsub(vzj, splat(vzi)), tz])
+    if viscous:
+        fv = builder.fmul(builder.fmul(builder.fmul(EPS, M), inv),
+                          builder.fmul(CL, builder.fsub(H, r)))
+        tx = builder.call(fma, [fv, builder.fsub(vxj, VXI), tx])
+        ty = builder.call(fma, [fv, builder.fsub(vyj, VYI), ty])
+        tz = builder.call(fma, [fv, builder.fsub(vzj, VZI), tz])
     tx = builder.select(live, tx, zero)
     ty = builder.select(live, ty, zero)
     tz = builder.select(live, tz, zero)
-    # each lane's term subtracted from its j, lane by lane (a j appears once per row): the
-    # terms transposed into rows (tx, ty, tz, 0), each subtracted from j's 4-slot row
-    # (forces.acc_width) as one load and one store (same size and place as the last
-    # store there: forwarded; a 3-slot masked one was not, and stalled)
     u0, u1 = shuf(tx, ty, _LO), shuf(tx, ty, _HI)
     w0, w1 = shuf(tz, zero, _LO), shuf(tz, zero, _HI)
     trows = [shuf(u0, w0, [0, 1, 8, 9]), shuf(u0, w0, [2, 3, 10, 11]),
@@ -262,7 +288,6 @@ def _force8(context, builder, signature, args, viscous):
              shuf(u0, w0, [4, 5, 12, 13]), shuf(u0, w0, [6, 7, 14, 15]),
              shuf(u1, w1, [4, 5, 12, 13]), shuf(u1, w1, [6, 7, 14, 15])]
     v4 = ir.VectorType(ft, ACC_SLOTS)
-    accbase = builder.ptrtoint(acca.data, _i64)
     rowbytes = ir.Constant(_i64, ACC_SLOTS * size)
     for jl, t in zip(js, trows):
         p = builder.inttoptr(builder.add(accbase, builder.mul(jl, rowbytes)), ir.PointerType(v4))
@@ -270,6 +295,13 @@ def _force8(context, builder, signature, args, viscous):
         old.align = size
         st = builder.store(builder.fsub(old, t), p)
         st.align = size
+    new = [builder.fadd(s_, t) for s_, t in zip(sums, (tx, ty, tz))]
+    kn = builder.add(k, c8)
+    k.add_incoming(kn, builder.block)
+    for s_, v in zip(sums, new):
+        s_.add_incoming(v, builder.block)
+    builder.cbranch(builder.icmp_unsigned("<", kn, cnt), loop, done)
+    builder.position_at_end(done)
 
     def hsum(v):  # a fixed tree: halves, then quarters, then pairs
         def half(v, k):
@@ -278,7 +310,7 @@ def _force8(context, builder, signature, args, viscous):
         return builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
                             builder.extract_element(v, ir.Constant(_i32, 1)))
 
-    return context.make_tuple(builder, signature.return_type, [hsum(tx), hsum(ty), hsum(tz)])
+    return context.make_tuple(builder, signature.return_type, [hsum(v) for v in new])
 
 
 def _force8_intrinsic(viscous):
@@ -296,10 +328,11 @@ def _force8_intrinsic(viscous):
 # force8_3d[_visc](pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m, eps, h,
 # cl, ih, one, gw4, tiny, tiny2, jmask) -> (ax, ay, az): the pressure (Wendland C2's
 # gradient) and, with _visc, Mueller's viscosity of particle i from the entries
-# nbr[at:at + cnt] (1 <= cnt <= 8) of its row, in 3D. Each lane's row of the flat packed
-# rows pk (PACK_WIDTH = 8 slots: x y z vx vy vz p 1/rho) is loaded as one vector and the
-# eight transposed; each term is subtracted from acc[4 j:4 j + 3]; returns the terms'
-# sum (a fixed tree over the lanes). The arithmetic is forces.force_segment's, lane for
-# lane; the lanes past cnt read no entry and add nothing.
+# nbr[at:at + cnt] (cnt >= 1) of its row, in 3D, in blocks of eight (a loop inside the
+# intrinsic). Each lane's row of the flat packed rows pk (PACK_WIDTH = 8 slots: x y z vx
+# vy vz p 1/rho) is loaded as one vector and the eight transposed; each term is
+# subtracted from acc[4 j:4 j + 3]; returns the terms' sum: lane by lane over the blocks,
+# then a fixed tree over the lanes. The arithmetic is forces.force_segment's, lane for
+# lane; the lanes past cnt add nothing (they read lane 0's entry again).
 force8_3d = _force8_intrinsic(False)
 force8_3d_visc = _force8_intrinsic(True)
