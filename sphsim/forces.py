@@ -32,7 +32,8 @@ from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point
                    walls_of, written_range)
 from .jit import inline, jit, pjit
 from .kernels import lap_visc
-from .simd import ACC_SLOTS, force8_3d, force8_3d_visc
+from .simd import (ACC_SLOTS, force8_3d, force8_3d_free, force8_3d_noslip, force8_3d_visc,
+                   force8_3d_visc_free, force8_3d_visc_noslip)
 
 
 PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
@@ -167,6 +168,13 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     return ax, ay, az
 
 
+@jit
+def force8_constants(prm):
+    """The numbers the vector force block takes, read from prm once per segment."""
+    return (prm[L.MASS], prm[L.EPS], prm[L.H], prm[L.CL], prm[L.IH], prm[L.ONE], prm[L.GW4],
+            prm[L.TINY], prm[L.TINY2])
+
+
 @inline
 def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm,
                    MUELLER):
@@ -177,21 +185,36 @@ def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, ac
     z = prm[L.ZERO]
     if b == 0:  # (the intrinsic runs at least one block)
         return z, z, z
-    m = prm[L.MASS]
-    eps = prm[L.EPS]
-    h = prm[L.H]
-    cl = prm[L.CL]
-    ih = prm[L.IH]
-    one = prm[L.ONE]
-    gw4 = prm[L.GW4]
-    tiny = prm[L.TINY]
-    tiny2 = prm[L.TINY2]
+    m, eps, h, cl, ih, one, gw4, tiny, tiny2 = force8_constants(prm)
     if MUELLER:
         return force8_3d_visc(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi,
                               vyi, vzi, pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2,
                               L.JMASK)
     return force8_3d(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi, vyi, vzi,
                      pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK)
+
+
+@inline
+def force8_ghosts(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm, wx, wy,
+                  wz, MUELLER, NOSLIP):
+    """force_segment's ghost entries (GHOSTS, no scatter) in force8_segment's form
+    (simd.force8_3d[_visc]_{free,noslip}): entries base .. base + b - 1, b >= 1."""
+    m, eps, h, cl, ih, one, gw4, tiny, tiny2 = force8_constants(prm)
+    at = np.uint64(base)
+    cnt = np.uint64(b)
+    if MUELLER:
+        if NOSLIP:
+            return force8_3d_visc_noslip(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi,
+                                         rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2,
+                                         L.JMASK, wx, wy, wz)
+        return force8_3d_visc_free(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi,
+                                   rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK,
+                                   wx, wy, wz)
+    if NOSLIP:
+        return force8_3d_noslip(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi,
+                                m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK, wx, wy, wz)
+    return force8_3d_free(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m,
+                          eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK, wx, wy, wz)
 
 
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
@@ -270,12 +293,18 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                             # the walls chosen at the list build, as the density passes
                             wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm,
                                                   DIM, P0, P1, P2)
-                            gx, gy, gz = force_segment(i, off[i], nr[i], nr[i] + ng[i], True,
-                                                       False, xi, yi, zi, vxi, vyi, vzi, rho[i],
-                                                       pk[i, SRINV], prs[i], wx, wy, wz, nbr,
-                                                       pkf, prm, accf, lx, ly, lz, DIM, P0, P1,
-                                                       P2, NOSLIP, PRESSURE, MUELLER, MORRIS,
-                                                       GRADK, MORRISK)
+                            if V8:
+                                gx, gy, gz = force8_ghosts(i, off[i] + nr[i], ng[i], xi, yi, zi,
+                                                           vxi, vyi, vzi, pk[i, SRINV], prs[i],
+                                                           nbr, pkf, accf, prm, wx, wy, wz,
+                                                           MUELLER, NOSLIP)
+                            else:
+                                gx, gy, gz = force_segment(i, off[i], nr[i], nr[i] + ng[i], True,
+                                                           False, xi, yi, zi, vxi, vyi, vzi,
+                                                           rho[i], pk[i, SRINV], prs[i], wx, wy,
+                                                           wz, nbr, pkf, prm, accf, lx, ly, lz,
+                                                           DIM, P0, P1, P2, NOSLIP, PRESSURE,
+                                                           MUELLER, MORRIS, GRADK, MORRISK)
                             ax += gx
                             ay += gy
                             az += gz

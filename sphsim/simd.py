@@ -11,7 +11,7 @@ into the row: the lists are the scalar loop's, entry for entry. It needs
 AVX-512 (F); on other CPUs AVAILABLE is False and the search uses the scalar
 loop alone.
 
-Forces. Eight neighbours at a time: each one's packed row (forces.PACK_WIDTH = 8
+Forces. Eight neighbours (or wall ghosts) at a time: each one's packed row (forces.PACK_WIDTH = 8
 slots) loads as one vector and the eight are transposed (shuffles, no gathers:
 gathers measured slower than scalar loads on the AMD machine of
 benchmarks/PERF_LOG.md), the pair terms are computed in vectors, and each lane's
@@ -176,13 +176,13 @@ def _transpose8(builder, rows):
     return out
 
 
-def _force8_codegen(viscous):
+def _force8_codegen(viscous, ghost):
     def codegen(context, builder, signature, args):
-        return _force8(context, builder, signature, args, viscous)
+        return _force8(context, builder, signature, args, viscous, ghost)
     return codegen
 
 
-def _force8(context, builder, signature, args, viscous):
+def _force8(context, builder, signature, args, viscous, ghost):
     pk_t, acc_t, nbr_t = signature.args[0], signature.args[1], signature.args[2]
     pka = context.make_array(pk_t)(context, builder, args[0])
     acca = context.make_array(acc_t)(context, builder, args[1])
@@ -252,6 +252,20 @@ def _force8(context, builder, signature, args, viscous):
         ld.align = size
         rows.append(ld)
     xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
+    if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
+        sbit = builder.add(jmask, ir.Constant(_i64, 1))
+        xyz, vel = [xj, yj, zj], [vxj, vyj, vzj]
+        for a, w in enumerate(args[24:27]):
+            bit = splat(builder.trunc(builder.shl(sbit, ir.Constant(_i64, a)), _i32), vi)
+            on = builder.icmp_unsigned("!=", builder.and_(ent, bit), ir.Constant(vi, [0] * F8))
+            xyz[a] = builder.select(on, builder.fsub(builder.fadd(splat(w), splat(w)), xyz[a]),
+                                    xyz[a])
+            if ghost == "noslip":  # the whole velocity reversed
+                vel[a] = builder.fsub(zero, vel[a])
+            else:  # free slip: the normal components
+                vel[a] = builder.select(on, builder.fsub(zero, vel[a]), vel[a])
+        xj, yj, zj = xyz
+        vxj, vyj, vzj = vel
     dx = builder.fsub(XI, xj)
     dy = builder.fsub(YI, yj)
     dz = builder.fsub(ZI, zj)
@@ -289,7 +303,7 @@ def _force8(context, builder, signature, args, viscous):
              shuf(u1, w1, [4, 5, 12, 13]), shuf(u1, w1, [6, 7, 14, 15])]
     v4 = ir.VectorType(ft, ACC_SLOTS)
     rowbytes = ir.Constant(_i64, ACC_SLOTS * size)
-    for jl, t in zip(js, trows):
+    for jl, t in zip(js, trows if not ghost else []):  # (a ghost's term: its particle's only)
         p = builder.inttoptr(builder.add(accbase, builder.mul(jl, rowbytes)), ir.PointerType(v4))
         old = builder.load(p)
         old.align = size
@@ -313,16 +327,24 @@ def _force8(context, builder, signature, args, viscous):
     return context.make_tuple(builder, signature.return_type, [hsum(v) for v in new])
 
 
-def _force8_intrinsic(viscous):
+def _force8_intrinsic(viscous, ghost=None):
     def typer(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m,
               eps, h, cl, ih, one, gw4, tiny, tiny2, jmask):
         ft = pk.dtype
         sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
                                    *([ft] * 17), types.int64)
-        return sig, _force8_codegen(viscous)
+        return sig, _force8_codegen(viscous, None)
 
-    typer.__name__ = "force8_3d_visc" if viscous else "force8_3d"
-    return intrinsic(typer)
+    def typer_ghost(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi,
+                    m, eps, h, cl, ih, one, gw4, tiny, tiny2, jmask, wx, wy, wz):
+        ft = pk.dtype
+        sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
+                                   *([ft] * 17), types.int64, ft, ft, ft)
+        return sig, _force8_codegen(viscous, ghost)
+
+    t = typer_ghost if ghost else typer
+    t.__name__ = "force8_3d" + ("_visc" if viscous else "") + (f"_{ghost}" if ghost else "")
+    return intrinsic(t)
 
 
 # force8_3d[_visc](pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m, eps, h,
@@ -334,5 +356,13 @@ def _force8_intrinsic(viscous):
 # subtracted from acc[4 j:4 j + 3]; returns the terms' sum: lane by lane over the blocks,
 # then a fixed tree over the lanes. The arithmetic is forces.force_segment's, lane for
 # lane; the lanes past cnt add nothing (they read lane 0's entry again).
+# force8_3d[_visc]_{free,noslip}(..., jmask, wx, wy, wz): the same over wall-ghost entries
+# (j | S << JBITS): j's position mirrored across the walls (wx, wy, wz) in S, its
+# velocity too (free slip: the normal components; no slip: all of it), and no term
+# written to j (a ghost's force is its particle's only; forces.force_segment, GHOSTS).
 force8_3d = _force8_intrinsic(False)
 force8_3d_visc = _force8_intrinsic(True)
+force8_3d_free = _force8_intrinsic(False, "free")
+force8_3d_visc_free = _force8_intrinsic(True, "free")
+force8_3d_noslip = _force8_intrinsic(False, "noslip")
+force8_3d_visc_noslip = _force8_intrinsic(True, "noslip")

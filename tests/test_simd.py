@@ -102,23 +102,28 @@ def test_without_avx512_the_code_holds_no_x86_only_instruction(monkeypatch):
     assert "llvm.x86.avx512" not in ir and "mask.compress" not in ir
 
 
-@pytest.mark.parametrize("precision", ["float32", "float64"])
-@pytest.mark.parametrize("viscosity", ["mueller", "none"])
-def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, viscosity):
-    # a dam break in motion with mirror walls (ghost segments beside the real ones), rows
-    # of every length: the production force pass against the same pass without the block
+@pytest.mark.parametrize("precision,viscosity,slip", [
+    ("float32", "mueller", "free"), ("float64", "mueller", "free"), ("float32", "none", "free"),
+    ("float64", "none", "free"), ("float32", "mueller", "no"), ("float64", "none", "no")])
+def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, viscosity, slip):
+    # a dam break in motion with mirror walls (ghost segments beside the real ones, both in
+    # blocks of eight too), rows of every length: the production force pass against the
+    # same pass without the blocks
     from sphsim import forces
 
     tables = {"scene": {"dim": 3, "precision": precision},
-              "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
+              "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror",
+                         "slip": slip},
               "fluid": {"spacing": 0.05, "h": 0.1}, "time": {"duration": 1.0},
-              "viscosity": {"model": viscosity},
+              # strong enough that the ghosts' mirrored velocities show in the sums
+              "viscosity": {"model": viscosity, **({"epsilon": 20.0} if viscosity == "mueller" else {})},
               "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
     sim = Simulation(parse_scene(toml_text(tables), "simd-force.toml"))
     sim.run(max_steps=60)
     s, n = sim.stepper, sim.n
-    nn = s.nn[:n]
+    nn, ng = s.nn[:n], s.ng[:n]
     assert np.any((nn % 8) != 0) and nn.max() > 16  # partial and whole blocks
+    assert (ng > 0).sum() > n // 10 and ng.max() > 8  # ghost segments, some over a block
     got = []
     for vector in (True, False):
         fp = forces.build_force_pass(s.ch, True, viscosity != "none", False, external=True,
