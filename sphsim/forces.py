@@ -242,9 +242,9 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
     SRINV = 2 * DIM + 1  # the 1 / rho slot of pk (grid.pack_row)
     NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
-    # the real neighbours eight at a time (simd.force8_3d): 3D, Wendland C2's gradient,
-    # pressure with or without Mueller's viscosity, each pair once
-    # (vector=False: the scalar loop for them too, for the tests)
+    # the real neighbours (each pair once) and the wall ghosts eight at a time
+    # (simd.force8_3d*): 3D, Wendland C2's gradient, pressure with or without Mueller's
+    # viscosity (vector=False: the scalar loop for them too, for the tests)
     V8 = vector and DIM == 3 and HALF and PRESSURE and GRADK == 4 and not MORRIS
 
     @pjit
