@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .jit import KERNEL_MODULES
 
 WORKERS = 4  # at most this many processes by default (the largest part bounds the gain)
 # the parts' usual compile times (s, the 3D dam break, 2-core Xeon 2.0 GHz, numba 0.68;
@@ -93,7 +94,11 @@ def marker(stepper) -> Path | None:
         cpu = repr(cpu_target.target_context.codegen().magic_tuple())
     except Exception:  # (an internal of numba's that moved: key without it)
         cpu = ""
-    key = repr((tuple(stepper.ch), stepper.dtype.str, stepper.phased, cpu))
+    # numba keys its cache entries by the source files' paths and modification times: a
+    # copy of the same sources elsewhere, or reinstalled, has none of this copy's entries
+    here = Path(__file__).resolve().parent
+    stamps = tuple((n, (here / n).stat().st_mtime_ns) for n in KERNEL_MODULES)
+    key = repr((tuple(stepper.ch), stepper.dtype.str, stepper.phased, cpu, str(here), stamps))
     return d / "sphsim-compiled" / hashlib.sha256(key.encode()).hexdigest()[:24]
 
 

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,6 +16,7 @@ import pytest
 from conftest import ROOT, small_scene, toml_text
 from sphsim import precompile
 from sphsim.errors import InputError
+from sphsim.jit import KERNEL_MODULES
 from sphsim.scene import parse_scene
 from sphsim.simulation import Simulation
 
@@ -39,6 +43,24 @@ def test_share_gives_every_part_once_in_balanced_shares(names, k):
         last = min(cost[u] for u in s)
         assert loads[i] - last <= min(loads) + 1e-9
     assert max(names, key=cost.get) in shares[0]  # this process starts first
+
+
+def test_the_marker_follows_the_sources_place_and_times(tmp_path, monkeypatch):
+    # numba keys its cache entries by the source files' paths and modification times, so a
+    # marker must not say "cached" for a copy of the same sources elsewhere, or reinstalled
+    st = SimpleNamespace(ch=(3, 1, 0), dtype=np.dtype(np.float32), phased=False)
+    here = precompile.marker(st)
+    assert here is not None and here == precompile.marker(st)
+    copy = tmp_path / "sphsim"
+    copy.mkdir()
+    for name in KERNEL_MODULES:  # (copy2 keeps the modification times)
+        shutil.copy2(Path(precompile.__file__).parent / name, copy / name)
+    monkeypatch.setattr(precompile, "__file__", str(copy / "precompile.py"))
+    there = precompile.marker(st)
+    assert there != here and there.parent == here.parent
+    t = (copy / "grid.py").stat().st_mtime_ns
+    os.utime(copy / "grid.py", ns=(t, t + 10**9))
+    assert precompile.marker(st) != there
 
 
 def test_workers_reads_the_environment(monkeypatch):

@@ -102,9 +102,11 @@ def test_without_avx512_the_code_holds_no_x86_only_instruction(monkeypatch):
     assert "llvm.x86.avx512" not in ir and "mask.compress" not in ir
 
 
+# (no slip only with viscosity: it changes only the ghosts' velocities, which only the
+# viscosity reads; each new set of choices compiles a whole stepper)
 @pytest.mark.parametrize("precision,viscosity,slip", [
     ("float32", "mueller", "free"), ("float64", "mueller", "free"), ("float32", "none", "free"),
-    ("float64", "none", "free"), ("float32", "mueller", "no"), ("float64", "none", "no")])
+    ("float64", "none", "free"), ("float32", "mueller", "no")])
 def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, viscosity, slip):
     # a dam break in motion with mirror walls (ghost segments beside the real ones, both in
     # blocks of eight too), rows of every length: the production force pass against the
