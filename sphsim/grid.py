@@ -286,7 +286,7 @@ def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DI
     Rows farther than the cutoff are skipped and a row's first or last cell dropped by
     comparing the squared distances from the point to its cell's faces with what is
     left of the squared cutoff: no square root, floor or conversion per row (with them
-    the culling was a fifth of the search). The point may lie outside the grid (a
+    the search took 1.10-1.13x as long). The point may lie outside the grid (a
     particle's mirror image across a wall): cells are clipped to the grid. With UPPER
     (the point is particle i) only the particles j > i: the cells are visited in the
     order of their index, so the layers and rows of cells below i's are skipped and the
