@@ -274,8 +274,7 @@ def face_gaps(p, o, inv):
     return int(tf), lo * lo, hi * hi
 
 
-@inline
-def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, UPPER, VEC):
+def _scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, UPPER, VEC):
     """Append to row i of nbr (the entries from nbr[base] on) every particle j closer than
     the list cutoff to the point (px, py, pz), as j | tag, from slot k on, in a domain
     without periodic axes; returns the new count (which may pass the row's end: then kl,
@@ -292,9 +291,11 @@ def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DI
     order of their index, so the layers and rows of cells below i's are skipped and the
     rest of the scan starts after i, and the row comes out ascending. With VEC (an
     AVX-512 CPU) a row's candidates are tested sixteen at a time (simd.py) when the row
-    has room for all of them. Inlined (numba's IR inliner) at both of the search's call
-    sites: as a call (two dozen arguments, each array a structure) the search took 1.35x
-    as long (benchmarks/PERF_LOG.md #32)."""
+    has room for all of them. scan_open is inlined (numba's IR inliner) at the search's
+    call for the particle itself: as a call (two dozen arguments, each array a structure)
+    the search took 1.35x as long (benchmarks/PERF_LOG.md #32). The mirror images' scans
+    (a tenth of the particles) call scan_open_call: inlined there too, the search took
+    1.7x as long to compile."""
     nx, ny, nz = gi[0], gi[1], gi[2]
     hc2 = prm[L.HC2]
     # the culling's reach a little beyond the cutoff (it may visit a cell more, never one
@@ -357,6 +358,10 @@ def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DI
                 nbr[base + np.uint64(min(k, kl))] = np.int32(j) | tag
                 k += r2 < hc2
     return k
+
+
+scan_open = inline(_scan_open)
+scan_open_call = jit(_scan_open)
 
 
 @jit
@@ -535,8 +540,8 @@ def build_search_pass(ch: L.Choices):
                     while S != 0:  # the nonempty subsets of mask
                         px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
                         if HALF:
-                            k = scan_open(pos, px, py, pz, S << JBITS, i, base, k, kl, nbr,
-                                          cstart, gi, gf, prm, DIM, False, VEC)
+                            k = scan_open_call(pos, px, py, pz, S << JBITS, i, base, k, kl,
+                                               nbr, cstart, gi, gf, prm, DIM, False, VEC)
                         else:
                             k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
                                            gi, gf, prm, DIM, P0, P1, P2)
