@@ -83,6 +83,11 @@ def _cache_dir() -> Path | None:
     return Path(d) if d else None
 
 
+def _package() -> Path:
+    """The folder of this sphsim (numba keys its cache entries by their source files)."""
+    return Path(__file__).resolve().parent
+
+
 def marker(stepper) -> Path | None:
     """The file that says numba's cache holds this stepper's passes (None: no cache)."""
     d = _cache_dir()
@@ -96,7 +101,7 @@ def marker(stepper) -> Path | None:
         cpu = ""
     # numba keys its cache entries by the source files' paths and modification times: a
     # copy of the same sources elsewhere, or reinstalled, has none of this copy's entries
-    here = Path(__file__).resolve().parent
+    here = _package()
     stamps = tuple((n, (here / n).stat().st_mtime_ns) for n in KERNEL_MODULES)
     key = repr((tuple(stepper.ch), stepper.dtype.str, stepper.phased, cpu, str(here), stamps))
     return d / "sphsim-compiled" / hashlib.sha256(key.encode()).hexdigest()[:24]
@@ -126,7 +131,7 @@ def prepare(stepper) -> dict:
     # `python -m`) would compile into entries this process never reads. It starts in
     # the folder that holds this package (first on its path under `-m`), and checks
     # (_helper)
-    here = Path(__file__).resolve().parent
+    here = _package()
     root = str(here.parent)
     job["package"] = str(here)
     helpers = []
@@ -177,7 +182,7 @@ def _helper() -> None:
     from .step import Stepper
 
     job = pickle.loads(sys.stdin.buffer.read())
-    here = str(Path(__file__).resolve().parent)
+    here = str(_package())
     if here != job["package"]:
         sys.exit(f"sphsim.precompile: this helper imported the sphsim in {here}, not the one "
                  f"in {job['package']}; nothing compiled")

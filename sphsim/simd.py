@@ -11,9 +11,9 @@ into the row: the lists are the scalar loop's, entry for entry. It needs
 AVX-512 (F); on other CPUs AVAILABLE is False and the search uses the scalar
 loop alone.
 
-Forces. Eight neighbours (or wall ghosts) at a time: each one's packed row (forces.PACK_WIDTH = 8
-slots) loads as one vector and the eight are transposed (shuffles, no gathers:
-gathers measured slower than scalar loads on the AMD machine of
+Forces. Eight neighbours (or wall ghosts) at a time: each one's packed row
+(forces.PACK_WIDTH = 8 slots) loads as one vector and the eight are transposed
+(shuffles, no gathers: gathers measured slower than scalar loads on the AMD machine of
 benchmarks/PERF_LOG.md), the pair terms are computed in vectors, and each lane's
 term is subtracted from its neighbour's 4-slot acceleration row. One call runs the
 whole segment (the loop is in the IR): the sums stay in vectors from block to block
@@ -271,6 +271,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     dz = builder.fsub(ZI, zj)
     r2 = builder.call(fma, [dz, dz, builder.call(fma, [dx, dx, builder.fmul(dy, dy)])])
     inv = builder.fmul(RINVI, rinvj)
+    # coincident particles (r^2 <= tiny^2): a tiny separation along x, sign by index
     far = builder.fcmp_ordered(">", r2, TINY2)
     above = builder.icmp_unsigned(">", I32, j)
     sx = builder.select(above, TINY, NTINY)
@@ -278,6 +279,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     dy = builder.select(far, dy, zero)
     dz = builder.select(far, dz, zero)
     r = builder.select(far, builder.call(sqrt, [r2]), TINY)
+    # pressure: Wendland C2's gradient over r, 20 C (1 - q)^3 / h^2 (forces.grad_over_r)
     q = builder.fmul(r, IH)
     q = builder.select(builder.fcmp_ordered("<", q, ONE), q, ONE)
     d = builder.fsub(ONE, q)
@@ -286,7 +288,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     tx = builder.fmul(f, dx)
     ty = builder.fmul(f, dy)
     tz = builder.fmul(f, dz)
-    if viscous:
+    if viscous:  # Mueller's viscosity: eps m / (rho_i rho_j) lap W v_ij
         fv = builder.fmul(builder.fmul(builder.fmul(EPS, M), inv),
                           builder.fmul(CL, builder.fsub(H, r)))
         tx = builder.call(fma, [fv, builder.fsub(vxj, VXI), tx])
@@ -295,6 +297,10 @@ def _force8(context, builder, signature, args, viscous, ghost):
     tx = builder.select(live, tx, zero)
     ty = builder.select(live, ty, zero)
     tz = builder.select(live, tz, zero)
+    # each lane's term subtracted from its j, lane by lane (a j appears once per row): the
+    # terms transposed into rows (tx, ty, tz, 0), each subtracted from j's 4-slot row
+    # (forces.acc_width) as one load and one store (same size and place as the last
+    # store there: forwarded; a 3-slot masked one was not, and stalled)
     u0, u1 = shuf(tx, ty, _LO), shuf(tx, ty, _HI)
     w0, w1 = shuf(tz, zero, _LO), shuf(tz, zero, _HI)
     trows = [shuf(u0, w0, [0, 1, 8, 9]), shuf(u0, w0, [2, 3, 10, 11]),
