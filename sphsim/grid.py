@@ -249,6 +249,21 @@ def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
 
 
 @jit
+def walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2):
+    """The axes (bit 0 x, 1 y, 2 z) on which a particle at (xi, yi, zi) lies within hc
+    of its nearer wall (wx, wy, wz: walls_of, the rule every pass uses): those its
+    images are mirrored across."""
+    mask = 0
+    if not P0 and abs(xi - wx) < hc:
+        mask |= 1
+    if not P1 and abs(yi - wy) < hc:
+        mask |= 2
+    if DIM == 3 and not P2 and abs(zi - wz) < hc:
+        mask |= 4
+    return mask
+
+
+@jit
 def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
     """The separation wrapped to the nearest image on periodic axes, and its square.
     (np.rint, not np.round: numba's np.round of a float32 is a float64.)"""
@@ -291,11 +306,11 @@ def _scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
     order of their index, so the layers and rows of cells below i's are skipped and the
     rest of the scan starts after i, and the row comes out ascending. With VEC (an
     AVX-512 CPU) a row's candidates are tested sixteen at a time (simd.py) when the row
-    has room for all of them. scan_open is inlined (numba's IR inliner) at the search's
-    call for the particle itself: as a call (two dozen arguments, each array a structure)
-    the search took 1.35x as long (benchmarks/PERF_LOG.md #32). The mirror images' scans
-    (a tenth of the particles) call scan_open_call: inlined there too, the search took
-    1.7x as long to compile."""
+    has room for all of them. UPPER is a run-time value (it only sets where a scan
+    starts), so the search calls scan_open at one site, for the particle and then its
+    mirror images, and numba's IR inliner puts it there once: as a call (two dozen
+    arguments, each array a structure) the search took 1.35x as long, and inlined at two
+    sites (UPPER constant) it compiled 1.7x as long (benchmarks/PERF_LOG.md #32, #35)."""
     nx, ny, nz = gi[0], gi[1], gi[2]
     hc2 = prm[L.HC2]
     # the culling's reach a little beyond the cutoff (it may visit a cell more, never one
@@ -361,7 +376,6 @@ def _scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
 
 
 scan_open = inline(_scan_open)
-scan_open_call = jit(_scan_open)
 
 
 @jit
@@ -503,19 +517,36 @@ def build_search_pass(ch: L.Choices):
                 ref[1, i] = yi
                 if DIM == 3:
                     ref[2, i] = zi
-                # with half pairs the particles j > i (ascending), else all but i itself
                 if HALF:
-                    k = scan_open(pos, xi, yi, zi, 0, i, base, 0, kl, nbr, cstart, gi, gf, prm,
-                                  DIM, True, VEC)
+                    # the particle itself (S = 0: the particles j > i, ascending), then each
+                    # image (across the walls in each nonempty subset S of mask, all j):
+                    # one call site, so scan_open is inlined once (benchmarks/PERF_LOG.md)
+                    wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
+                    mask = walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2) if MIRROR else 0
+                    mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
+                    k = 0
+                    S = 0
+                    while True:
+                        px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
+                        k = scan_open(pos, px, py, pz, S << JBITS, i, base, k, kl, nbr, cstart,
+                                      gi, gf, prm, DIM, S == 0, VEC)
+                        if S == 0:
+                            kr = min(k, kcap)
+                            if kr > 0 and not full:
+                                wmax = max(wmax, nbr[base + np.uint64(kr - 1)] - i)
+                            nr[i] = kr
+                            S = mask
+                        else:
+                            S = (S - 1) & mask
+                        if S == 0:
+                            break
+                    dropped = 0
                 else:
+                    # all but i itself
                     k = scan_point(pos, xi, yi, zi, 0, base, 0, kl, nbr, cstart, gi, gf, prm, DIM,
                                    P0, P1, P2)
-                kr = min(k, kcap)
-                dropped = 0  # i itself, taken out of a row that held it
-                if HALF:
-                    if kr > 0 and not full:
-                        wmax = max(wmax, nbr[base + np.uint64(kr - 1)] - i)
-                else:
+                    kr = min(k, kcap)
+                    dropped = 0  # i itself, taken out of a row that held it
                     for t in range(kr):
                         if nbr[base + np.uint64(t)] == i:
                             nbr[base + np.uint64(t)] = nbr[base + np.uint64(kr - 1)]
@@ -523,29 +554,17 @@ def build_search_pass(ch: L.Choices):
                             k -= 1
                             dropped = 1
                             break
-                nr[i] = kr
-                if MIRROR:
-                    # the nearer wall on each non-periodic axis (the rule every pass uses),
-                    # mirrored across if within the cutoff
-                    wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
-                    mask = 0
-                    if not P0 and abs(xi - wx) < hc:
-                        mask |= 1
-                    if not P1 and abs(yi - wy) < hc:
-                        mask |= 2
-                    if DIM == 3 and not P2 and abs(zi - wz) < hc:
-                        mask |= 4
-                    mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
-                    S = mask
-                    while S != 0:  # the nonempty subsets of mask
-                        px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
-                        if HALF:
-                            k = scan_open_call(pos, px, py, pz, S << JBITS, i, base, k, kl,
-                                               nbr, cstart, gi, gf, prm, DIM, False, VEC)
-                        else:
+                    nr[i] = kr
+                    if MIRROR:
+                        wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
+                        mask = walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2)
+                        mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi
+                        S = mask
+                        while S != 0:  # the nonempty subsets of mask
+                            px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
                             k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
                                            gi, gf, prm, DIM, P0, P1, P2)
-                        S = (S - 1) & mask
+                            S = (S - 1) & mask
                 nl[i] = min(k, kcap)
                 # a row that filled the region's room had its last entry overwritten by
                 # later candidates (so the count must stay below it), and dropping i must

@@ -35,10 +35,14 @@ from .errors import InputError
 from .jit import KERNEL_MODULES
 
 WORKERS = 4  # at most this many processes by default (the largest part bounds the gain)
-# the parts' usual compile times (s, the 3D dam break, 2-core Xeon 2.0 GHz, numba 0.68;
-# "cells" includes a process's first compile): for sharing them out
-COST = {"search": 10.0, "forces": 8.5, "density": 6.5, "update": 4.5, "cells": 4.0,
-        "reorder": 0.8, "pair_forces": 15.0, "eos": 1.0, "external": 2.3}
+# the parts' usual compile times (s, the 3D dam break, 2-core Xeon 2.0 GHz, numba 0.68,
+# each part alone in a process that has compiled something first, the medians of three
+# rounds; a process's first compile costs some 1.5 s more, whichever part it is, so it is
+# left out): for sharing them out.
+# Measured again after each change to a pass (benchmarks/PERF_LOG.md #35: these had
+# drifted, and the cold start with them)
+COST = {"search": 11.0, "density": 5.5, "forces": 5.5, "update": 3.5, "cells": 2.0,
+        "reorder": 0.5, "pair_forces": 15.0, "eos": 1.0, "external": 2.3}
 HELPER_START = 1.5  # s a helper process takes to start (Python, numpy, numba)
 TIMEOUT = 900.0  # s to wait for a helper before compiling its share here
 
