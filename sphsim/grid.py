@@ -631,11 +631,14 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
                     lx, ly, lz, DIM, P0, P1, P2, KERNEL):
     """The kernel sum over the entries a:b of a row (from nbr[base] on: particle i's is
     nbr[off[i]:]) at (xi, yi, zi), the segment reordered in place with its entries within
-    h first (branch-free: swap entry k with slot c, advance c if inside h); returns (sum,
+    h first (swap entry k with slot c, advance c if inside h); returns (sum,
     how many are within h). Entries a:m were within h at the last density (after a build:
-    all of them), m:b were not: most of those still are not, so their kernel (and its
-    scatter) is computed only when they have come within h, a branch that rarely turns
-    (the others without one: most of them are inside). With SCATTER each term is also
+    all of them): their kernel is computed, and the swap made, without a test (most of
+    them are inside). m:b were not: most of those still are not, so the kernel (and its
+    scatter) and the swap are made only for those that have come within h, a branch
+    that rarely turns: an entry that stays beyond h is only read (swapped with slot c
+    every time, it cost a load and two stores, and these entries were a third of the
+    pass: benchmarks/PERF_LOG.md #36). With SCATTER each term is also
     added to rho[j] (the kernel is symmetric: a pair is computed once). Mirror code
     only in the ghost segment (GHOSTS; like the other choices, a constant at each call
     site)."""
@@ -654,15 +657,16 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
         if GHOSTS:
             xj, yj, zj = mirror_point(xj, yj, zj, e >> L.JBITS, wx, wy, wz, DIM)
         dx, dy, dz, r2 = min_image(xi - xj, yi - yj, zi - zj, lx, ly, lz, DIM, P0, P1, P2)
+        # (one loop: its body twice, a:m and m:b, compiled the pass 1.3x as long)
         if k < np.uint64(m) or r2 < h2:
             w = kern(r2, kc, KERNEL)
             acc += w
             if SCATTER:
                 rho[j] += w
-        f = nbr[row + c]
-        nbr[row + c] = e
-        nbr[row + k] = f
-        c += np.uint64(r2 < h2)
+            f = nbr[row + c]
+            nbr[row + c] = e
+            nbr[row + k] = f
+            c += np.uint64(r2 < h2)
     return acc, np.int64(c - np.uint64(a))
 
 
