@@ -631,17 +631,19 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
                     lx, ly, lz, DIM, P0, P1, P2, KERNEL):
     """The kernel sum over the entries a:b of a row (from nbr[base] on: particle i's is
     nbr[off[i]:]) at (xi, yi, zi), the segment reordered in place with its entries within
-    h first (swap entry k with slot c, advance c if inside h); returns (sum,
-    how many are within h). Entries a:m were within h at the last density (after a build:
-    all of them): their kernel is computed, and the swap made, without a test (most of
-    them are inside). m:b were not: most of those still are not, so the kernel (and its
-    scatter) and the swap are made only for those that have come within h, a branch
-    that rarely turns: an entry that stays beyond h is only read (swapped with slot c
-    every time, it cost a load and two stores, and these entries were a third of the
-    pass: benchmarks/PERF_LOG.md #36). With SCATTER each term is also
-    added to rho[j] (the kernel is symmetric: a pair is computed once). Mirror code
-    only in the ghost segment (GHOSTS; like the other choices, a constant at each call
-    site)."""
+    h first (swap entry k with slot c where they differ, advance c if inside h); returns
+    (sum, how many are within h). With SCATTER each term is also added to rho[j] (the
+    kernel is symmetric: a pair is computed once).
+
+    Entries a:m were within h at the last density (after a build: all of them): their
+    kernel is computed without a test (most are still inside), and a swap is needed only
+    once an entry of the row has left h. Entries m:b were not: most still are not, so
+    their kernel, scatter and swap are made only once they have come within h, a branch
+    that rarely turns; the others are only read. Both swaps used to be made for every
+    entry (branch-free: a load and two stores): the pass took 1.08-1.10x as long
+    without #36 (the entries m:b, the skin's shell) and 1.04-1.07x without #37 (a:m;
+    benchmarks/PERF_LOG.md). Mirror code only in the ghost segment (GHOSTS; like the
+    other choices, a constant at each call site)."""
     h2 = prm[L.H2]
     acc = prm[L.ZERO]
     kc = kern_constants(prm)
@@ -663,9 +665,9 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
             acc += w
             if SCATTER:
                 rho[j] += w
-            f = nbr[row + c]
-            nbr[row + c] = e
-            nbr[row + k] = f
+            if c != k:  # (until an entry of the row has left h, each is in its place)
+                nbr[row + k] = nbr[row + c]
+                nbr[row + c] = e
             c += np.uint64(r2 < h2)
     return acc, np.int64(c - np.uint64(a))
 
