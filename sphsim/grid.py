@@ -561,7 +561,9 @@ def build_search_pass(ch: L.Choices):
                         mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi
                         S = mask
                         while S != 0:  # the nonempty subsets of mask
-                            px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
+                            px = mx if S & 1 else xi
+                            py = my if S & 2 else yi
+                            pz = mz if S & 4 else zi
                             k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
                                            gi, gf, prm, DIM, P0, P1, P2)
                             S = (S - 1) & mask

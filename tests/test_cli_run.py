@@ -220,12 +220,18 @@ def long_run(tmp_path_factory):
     return scene, frames
 
 
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_and_stop(scene, out, sig, frames=3, timeout=300, before=None):
     """Start `sphsim run` in a fresh process, send `sig` once `frames` frames are written
     (calling before(proc) first, while it runs)."""
+    # ctrl-c as at a terminal: a shell starts a background job (a CI runner's, say) with
+    # SIGINT ignored, which the run, like any program, inherits and keeps
     proc = subprocess.Popen(sphsim_command() + ["run", str(scene), "--out", str(out), "--threads", "1",
                                                 "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=_default_sigint)
     t0 = time.monotonic()
     try:
         while True:
