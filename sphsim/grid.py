@@ -249,21 +249,6 @@ def walls_of(xi, yi, zi, prm, DIM, P0, P1, P2):
 
 
 @jit
-def walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2):
-    """The axes (bit 0 x, 1 y, 2 z) on which a particle at (xi, yi, zi) lies within hc
-    of its nearer wall (wx, wy, wz: walls_of, the rule every pass uses): those its
-    images are mirrored across."""
-    mask = 0
-    if not P0 and abs(xi - wx) < hc:
-        mask |= 1
-    if not P1 and abs(yi - wy) < hc:
-        mask |= 2
-    if DIM == 3 and not P2 and abs(zi - wz) < hc:
-        mask |= 4
-    return mask
-
-
-@jit
 def min_image(dx, dy, dz, lx, ly, lz, DIM, P0, P1, P2):
     """The separation wrapped to the nearest image on periodic axes, and its square.
     (np.rint, not np.round: numba's np.round of a float32 is a float64.)"""
@@ -289,7 +274,8 @@ def face_gaps(p, o, inv):
     return int(tf), lo * lo, hi * hi
 
 
-def _scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, UPPER, VEC):
+@inline
+def scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, DIM, UPPER, VEC):
     """Append to row i of nbr (the entries from nbr[base] on) every particle j closer than
     the list cutoff to the point (px, py, pz), as j | tag, from slot k on, in a domain
     without periodic axes; returns the new count (which may pass the row's end: then kl,
@@ -373,9 +359,6 @@ def _scan_open(pos, px, py, pz, tag, i, base, k, kl, nbr, cstart, gi, gf, prm, D
                 nbr[base + np.uint64(min(k, kl))] = np.int32(j) | tag
                 k += r2 < hc2
     return k
-
-
-scan_open = inline(_scan_open)
 
 
 @jit
@@ -517,17 +500,26 @@ def build_search_pass(ch: L.Choices):
                 ref[1, i] = yi
                 if DIM == 3:
                     ref[2, i] = zi
-                if HALF:
-                    # the particle itself (S = 0: the particles j > i, ascending), then each
-                    # image (across the walls in each nonempty subset S of mask, all j):
-                    # one call site, so scan_open is inlined once (benchmarks/PERF_LOG.md)
+                # the nearer wall on each non-periodic axis (the rule every pass uses),
+                # mirrored across if within the cutoff: the axes in mask
+                wx, wy, wz = prm[L.ZERO], prm[L.ZERO], prm[L.ZERO]
+                mask = 0
+                if MIRROR:
                     wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
-                    mask = walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2) if MIRROR else 0
-                    mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi  # i's images
+                    if not P0 and abs(xi - wx) < hc:
+                        mask |= 1
+                    if not P1 and abs(yi - wy) < hc:
+                        mask |= 2
+                    if DIM == 3 and not P2 and abs(zi - wz) < hc:
+                        mask |= 4
+                if HALF:
+                    # the particle itself (S = 0: the particles j > i, ascending), then its
+                    # image across the walls in each nonempty subset S of mask (all j): one
+                    # call site, so scan_open is inlined once (benchmarks/PERF_LOG.md #35)
                     k = 0
                     S = 0
                     while True:
-                        px, py, pz = mx if S & 1 else xi, my if S & 2 else yi, mz if S & 4 else zi
+                        px, py, pz = mirror_point(xi, yi, zi, S, wx, wy, wz, DIM)
                         k = scan_open(pos, px, py, pz, S << JBITS, i, base, k, kl, nbr, cstart,
                                       gi, gf, prm, DIM, S == 0, VEC)
                         if S == 0:
@@ -555,18 +547,12 @@ def build_search_pass(ch: L.Choices):
                             dropped = 1
                             break
                     nr[i] = kr
-                    if MIRROR:
-                        wx, wy, wz = walls_of(xi, yi, zi, prm, DIM, P0, P1, P2)
-                        mask = walls_mask(xi, yi, zi, wx, wy, wz, hc, DIM, P0, P1, P2)
-                        mx, my, mz = wx + wx - xi, wy + wy - yi, wz + wz - zi
-                        S = mask
-                        while S != 0:  # the nonempty subsets of mask
-                            px = mx if S & 1 else xi
-                            py = my if S & 2 else yi
-                            pz = mz if S & 4 else zi
-                            k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
-                                           gi, gf, prm, DIM, P0, P1, P2)
-                            S = (S - 1) & mask
+                    S = mask
+                    while S != 0:  # the nonempty subsets of mask
+                        px, py, pz = mirror_point(xi, yi, zi, S, wx, wy, wz, DIM)
+                        k = scan_point(pos, px, py, pz, S << JBITS, base, k, kl, nbr, cstart,
+                                       gi, gf, prm, DIM, P0, P1, P2)
+                        S = (S - 1) & mask
                 nl[i] = min(k, kcap)
                 # a row that filled the region's room had its last entry overwritten by
                 # later candidates (so the count must stay below it), and dropping i must
