@@ -660,6 +660,36 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
     return acc, np.int64(c - np.uint64(a))
 
 
+@inline
+def density8_segment(base, b, GHOSTS, xi, yi, zi, wx, wy, wz, pk, nbr, prm, rho):
+    """density_segment over the entries base:base + b of nbr (1 <= b <= simd.D8_MAX_ROW),
+    the real ones with SCATTER or (GHOSTS) the wall ghosts, in 3D with Wendland C2, eight at
+    a time (simd.density8_3d[_ghost]; pk flat, its rows' position slots current:
+    layout.vector_density). The entries are then reordered as density_segment does (those
+    within h in their order first, each swapped with slot c where the two differ), and only
+    where an entry within h follows one beyond it: most rows are in order from the last
+    step. Returns (sum, how many are within h)."""
+    at = np.uint64(base)
+    cnt = np.uint64(b)
+    if GHOSTS:
+        acc, c, bits = simd.density8_3d_ghost(pk, rho, nbr, at, cnt, xi, yi, zi, prm[L.H2],
+                                              prm[L.IH2], prm[L.ONE], prm[L.FOUR], L.JMASK, wx,
+                                              wy, wz)
+    else:
+        acc, c, bits = simd.density8_3d(pk, rho, nbr, at, cnt, xi, yi, zi, prm[L.H2],
+                                        prm[L.IH2], prm[L.ONE], prm[L.FOUR], L.JMASK)
+    if bits & (bits + np.uint64(1)) != np.uint64(0):  # not a run of ones from bit 0
+        cc = np.uint64(0)
+        for k in range(np.uint64(0), cnt):
+            if (bits >> k) & np.uint64(1):
+                if cc != k:
+                    e = nbr[at + k]
+                    nbr[at + k] = nbr[at + cc]
+                    nbr[at + cc] = e
+                cc += np.uint64(1)
+    return acc, np.int64(c)
+
+
 @jit
 def lower_partners(nbr, off, nn, n, i, out):
     """With half pairs: the particles j < i that list i among their entries closer than
@@ -739,14 +769,16 @@ def finished_range(t, NC, size, nchunk, n):
     return a, max(a, b)
 
 
-def build_list_density_pass(ch: L.Choices, with_eos: bool):
+def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
     """The density between list builds: the same sum over the kept list (entries
     beyond h add nothing; Wendland C2's at most ~1e-29, the rounding of q = 1),
     reordering the real and the ghost segments of each row (layout.py) in place so that
     the entries now closer than h come first (nn[i] and ng[i] of them) for the force
     pass. Without periodic axes (layout.half_pairs)
     a row holds the particles after i, and each pair's term is added to both
-    (chunk_plan). With `with_eos` the pressure is computed in the same pass."""
+    (chunk_plan). With `with_eos` the pressure is computed in the same pass. The real
+    entries go eight at a time where layout.vector_density allows (rows of at most
+    simd.D8_MAX_ROW of them; vector=False: the scalar loop for all, for the tests)."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -756,6 +788,8 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
     CLAMP = ch.clamp
     HALF = L.half_pairs(ch)
     NC = NCOLOUR if HALF else 1
+    V8 = vector and L.vector_density(ch)
+    D8_MAX_ROW = simd.D8_MAX_ROW
 
     @pjit
     def list_density_pass(pos, vel, n, prm, nbr, off, nn, nr, ng, nl, rho, prs, pk, ref, plan):
@@ -768,6 +802,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
         lz = prm[L.DHI + 2] - prm[L.DLO + 2]
         w0 = kern(z, kern_constants(prm), PAPER16)  # i itself
         size, nchunk = plan[0], plan[1]
+        pkf = pk.reshape(pk.size)  # (a view) for density8_segment
         for colour in range(NC):
             for t in prange(chunk_tasks(nchunk, colour, NC)):
                 c = task_chunk(t, colour, NC)
@@ -785,20 +820,29 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool):
                         zi = pos[2, i] if DIM == 3 else z
                         # nn[i], ng[i]: the entries within h at the last density (after a
                         # build the whole segments: Stepper.density)
-                        acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
-                                                 HALF, xi, yi, zi, z, z, z, pos, nbr, prm, rho,
-                                                 lx, ly, lz, DIM, P0, P1, P2, PAPER16)
+                        if V8 and 0 < nr[i] <= D8_MAX_ROW:
+                            acc, m = density8_segment(off[i], nr[i], False, xi, yi, zi, z, z, z,
+                                                      pkf, nbr, prm, rho)
+                        else:
+                            acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
+                                                     HALF, xi, yi, zi, z, z, z, pos, nbr, prm,
+                                                     rho, lx, ly, lz, DIM, P0, P1, P2, PAPER16)
                         nn[i] = m
                         if MIRROR:
                             m = 0
                             if nl[i] > nr[i]:  # most particles are far from the walls
                                 wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i],
                                                       prm, DIM, P0, P1, P2)
-                                ga, m = density_segment(off[i], nr[i],
-                                                        min(nr[i] + ng[i], nl[i]), nl[i], True,
-                                                        False, xi, yi, zi, wx, wy, wz, pos, nbr,
-                                                        prm, rho, lx, ly, lz, DIM, P0, P1, P2,
-                                                        PAPER16)
+                                if V8 and nl[i] - nr[i] <= D8_MAX_ROW:
+                                    ga, m = density8_segment(off[i] + nr[i], nl[i] - nr[i], True,
+                                                             xi, yi, zi, wx, wy, wz, pkf, nbr,
+                                                             prm, rho)
+                                else:
+                                    ga, m = density_segment(off[i], nr[i],
+                                                            min(nr[i] + ng[i], nl[i]), nl[i],
+                                                            True, False, xi, yi, zi, wx, wy, wz,
+                                                            pos, nbr, prm, rho, lx, ly, lz, DIM,
+                                                            P0, P1, P2, PAPER16)
                                 acc += ga
                             ng[i] = m
                         if HALF:

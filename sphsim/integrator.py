@@ -29,9 +29,10 @@ def build_update_pass(ch: L.Choices):
     PER = ch.periodic
     OBST = ch.obstacles
     MIRROR = ch.mirror
+    PKPOS = L.vector_density(ch)  # the packed rows' position slots follow pos
 
     @pjit
-    def update_pass(pos, vel, acc, rho, n, dt, prm, obst, flags, ref, part):
+    def update_pass(pos, vel, acc, rho, n, dt, prm, obst, flags, ref, part, pk):
         """Advance, apply walls and obstacles, flag bad particles. Returns how many, the
         largest squared displacement since the last neighbour-list build (from ref; the
         minimum image on periodic axes), and the per-axis bounding box of the
@@ -40,7 +41,9 @@ def build_update_pass(ch: L.Choices):
         wall ghosts): Stepper.update's two tests of the list. The particles go in
         NCHUNK fixed chunks, each reducing into its row of the scratch `part` (NCHUNK, 8),
         so the result does not depend on the thread count (and numba's reduction code,
-        slow to compile for eight variables, is not needed)."""
+        slow to compile for eight variables, is not needed). With
+        layout.vector_density the new positions are also written to pk's first slots,
+        where the list density reads them."""
         rest = prm[L.REST]
         z = prm[L.ZERO]
         inf = prm[L.INF]
@@ -118,6 +121,9 @@ def build_update_pass(ch: L.Choices):
                                 pos[ba, i] = obst[b, 1, ba] + delta
                                 if vel[ba, i] < 0:
                                     vel[ba, i] = -rest * vel[ba, i]
+                if PKPOS:
+                    for a in range(DIM):
+                        pk[i, a] = pos[a, i]
                 r2 = z
                 for a in range(DIM):
                     # the displacement since the list build (the minimum image on a periodic

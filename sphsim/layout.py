@@ -76,6 +76,15 @@ def half_pairs(ch: "Choices") -> bool:
     return not any(ch.periodic[:ch.dim])
 
 
+def vector_density(ch: "Choices") -> bool:
+    """Whether the list density takes a row's real entries eight at a time
+    (simd.density8_3d: 3D, half pairs, Wendland C2), reading the neighbours' positions
+    from the packed rows: the update pass and the list build's reorder then keep the
+    packed rows' position slots equal to the positions (Stepper.moved)."""
+    return ch.dim == 3 and half_pairs(ch) and ch.density_kernel == kernels.DENSITY_KERNELS.index(
+        "wendland")
+
+
 def choices_from_scene(sc: Scene) -> Choices:
     dim = sc.dim
     per = tuple(sc["domain.periodic"]) + (False,) * (3 - dim)

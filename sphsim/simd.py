@@ -1,5 +1,5 @@
-"""The hand-vectorised loops: the neighbour search's test of a run of candidates, and
-the force pass over a row's real neighbours.
+"""The hand-vectorised loops: the neighbour search's test of a run of candidates, the
+list density and the force pass over a row's real neighbours.
 
 Search. A row of cells along x is one contiguous range of the sorted particles
 (grid.scan_open), so its candidates' coordinates are contiguous in each row of
@@ -24,7 +24,15 @@ Generic LLVM vector code (no x86-only intrinsic), so every CPU runs it; the scal
 loop pays each pair's chain of arithmetic in turn (about 31 cycles per pair on a
 2.0 GHz Skylake).
 
-numba cannot express either (the packing carries the count from lane to lane;
+List density. Eight entries at a time: each neighbour's position is the first four
+slots of its packed row (x y z and one more), loaded as one 128-bit vector, the eight
+transposed into x, y and z vectors (shuffles, no gathers: gathers of the positions
+measured slower than the scalar loop, benchmarks/PERF_LOG.md); Wendland C2's kernel in
+vectors; each lane's term added to rho[j] in a block that has any entry within h. The
+entries within h are returned as bits, so the caller reorders a row (those within h
+first, for the force pass) only where one has come after one beyond h.
+
+numba cannot express these (the packing carries the count from lane to lane;
 numba has no vector types), so they are written in LLVM IR through numba's
 @intrinsic.
 """
@@ -159,6 +167,52 @@ _A, _B = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
 _L, _H = [0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15]
 
 
+def _bases(context, builder, signature, args):
+    """The data addresses (as i64) of the first three arguments, arrays."""
+    return [builder.ptrtoint(context.make_array(t)(context, builder, a).data, _i64)
+            for t, a in zip(signature.args[:3], args[:3])]
+
+
+def _lane_rows(builder, nbase, pkbase, row, left, jm32, vtype, rowbytes, align):
+    """Each lane's entry nbr[row + lane] as a scalar load (not extracted from a vector:
+    the extracts crowd the shuffle port the transposes need; a dead lane, lane >= left,
+    takes lane 0's entry), and the first vtype.count slots of its j's packed row as one
+    load: (rows, js)."""
+    rows, js = [], []
+    for lane in range(F8):
+        li = ir.Constant(_i64, lane)
+        idx = builder.select(builder.icmp_unsigned("<", li, left), builder.add(row, li), row)
+        ep = builder.inttoptr(builder.add(nbase, builder.mul(idx, ir.Constant(_i64, 4))),
+                              ir.PointerType(_i32))
+        el = builder.load(ep)
+        el.align = 4
+        jl = builder.zext(builder.and_(el, jm32), _i64)
+        js.append(jl)
+        addr = builder.add(pkbase, builder.mul(jl, ir.Constant(_i64, rowbytes)))
+        ld = builder.load(builder.inttoptr(addr, ir.PointerType(vtype)))
+        ld.align = align
+        rows.append(ld)
+    return rows, js
+
+
+def _walls_on(builder, ent, jmask, vi):
+    """Per axis, the lanes whose entry's S bits (ent >> JBITS) hold that axis: the lanes
+    of a wall-ghost block to mirror (grid.mirror_point)."""
+    sbit = builder.add(jmask, ir.Constant(_i64, 1))
+    ons = []
+    for a in range(3):
+        bit = _splat(builder, builder.trunc(builder.shl(sbit, ir.Constant(_i64, a)), _i32), vi)
+        ons.append(builder.icmp_unsigned("!=", builder.and_(ent, bit),
+                                         ir.Constant(vi, [0] * vi.count)))
+    return ons
+
+
+def _mirrored(builder, on, x, w):
+    """x mirrored across the wall at w in the lanes of on."""
+    W = _splat(builder, w, x.type)
+    return builder.select(on, builder.fsub(builder.fadd(W, W), x), x)
+
+
 def _transpose8(builder, rows):
     """rows[l][f] -> out[f][l] for eight 8-lane vectors (unpack, shuffle, 128-bit blend:
     the textbook 8x8 transpose)."""
@@ -183,10 +237,8 @@ def _force8_codegen(viscous, ghost):
 
 
 def _force8(context, builder, signature, args, viscous, ghost):
-    pk_t, acc_t, nbr_t = signature.args[0], signature.args[1], signature.args[2]
-    pka = context.make_array(pk_t)(context, builder, args[0])
-    acca = context.make_array(acc_t)(context, builder, args[1])
-    nba = context.make_array(nbr_t)(context, builder, args[2])
+    pkbase, accbase, nbase = _bases(context, builder, signature, args)
+    pk_t = signature.args[0]
     at, cnt, i = args[3], args[4], args[5]
     xi, yi, zi, vxi, vyi, vzi, pi, rinvi = args[6:14]
     m, eps, h, cl, ih, one, gw4, tiny, tiny2, jmask = args[14:24]
@@ -205,9 +257,6 @@ def _force8(context, builder, signature, args, viscous, ghost):
                      [ir.PointerType(vi), _i32, vb, vi])
     fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
     sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
-    nbase = builder.ptrtoint(nba.data, _i64)
-    pkbase = builder.ptrtoint(pka.data, _i64)
-    accbase = builder.ptrtoint(acca.data, _i64)
     jm32 = builder.trunc(jmask, _i32)
     # loop-invariant splats
     XI, YI, ZI, VXI, VYI, VZI = (splat(v) for v in (xi, yi, zi, vxi, vyi, vzi))
@@ -235,31 +284,12 @@ def _force8(context, builder, signature, args, viscous, ghost):
     ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)), ir.Constant(_i32, 4),
                                live, ir.Constant(vi, [0] * F8)])
     j = builder.and_(ent, splat(jm32, vi))
-    # each lane's j also as a scalar load (not extracted from the vector: the extracts
-    # crowd the shuffle port the transpose needs); a dead lane takes lane 0's entry
-    rows, js = [], []
-    for lane in range(F8):
-        li = ir.Constant(_i64, lane)
-        idx = builder.select(builder.icmp_unsigned("<", li, left), builder.add(row, li), row)
-        ep = builder.inttoptr(builder.add(nbase, builder.mul(idx, ir.Constant(_i64, 4))),
-                              ir.PointerType(_i32))
-        el = builder.load(ep)
-        el.align = 4
-        jl = builder.zext(builder.and_(el, jm32), _i64)
-        js.append(jl)
-        addr = builder.add(pkbase, builder.mul(jl, ir.Constant(_i64, F8 * size)))
-        ld = builder.load(builder.inttoptr(addr, ir.PointerType(vf)))
-        ld.align = size
-        rows.append(ld)
+    rows, js = _lane_rows(builder, nbase, pkbase, row, left, jm32, vf, F8 * size, size)
     xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
     if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
-        sbit = builder.add(jmask, ir.Constant(_i64, 1))
         xyz, vel = [xj, yj, zj], [vxj, vyj, vzj]
-        for a, w in enumerate(args[24:27]):
-            bit = splat(builder.trunc(builder.shl(sbit, ir.Constant(_i64, a)), _i32), vi)
-            on = builder.icmp_unsigned("!=", builder.and_(ent, bit), ir.Constant(vi, [0] * F8))
-            xyz[a] = builder.select(on, builder.fsub(builder.fadd(splat(w), splat(w)), xyz[a]),
-                                    xyz[a])
+        for a, (on, w) in enumerate(zip(_walls_on(builder, ent, jmask, vi), args[24:27])):
+            xyz[a] = _mirrored(builder, on, xyz[a], w)
             if ghost == "noslip":  # the whole velocity reversed
                 vel[a] = builder.fsub(zero, vel[a])
             else:  # free slip: the normal components
@@ -372,3 +402,144 @@ force8_3d_free = _force8_intrinsic(False, "free")
 force8_3d_visc_free = _force8_intrinsic(True, "free")
 force8_3d_noslip = _force8_intrinsic(False, "noslip")
 force8_3d_visc_noslip = _force8_intrinsic(True, "noslip")
+
+
+# ---------------------------------------------------------------------------
+# the list density's real neighbours, eight at a time
+
+D8 = 8  # lanes of the density block
+PACK = 8  # slots of a packed row (forces.PACK_WIDTH, which imports this module)
+D8_MAX_ROW = 64  # the longest segment it takes (one bit per entry in a 64-bit word)
+
+
+def _density8_codegen(ghost):
+    def codegen(context, builder, signature, args):
+        return _density8(context, builder, signature, args, ghost)
+    return codegen
+
+
+def _density8(context, builder, signature, args, ghost):
+    pkbase, rbase, nbase = _bases(context, builder, signature, args)
+    pk_t = signature.args[0]
+    at, cnt = args[3], args[4]
+    xi, yi, zi, h2, ih2, one, four = args[5:12]
+    jmask = args[12]
+    ft, size, name, vf, vi, vb = _vector_types(context, pk_t.dtype, D8)
+    v4 = ir.VectorType(ft, 4)
+    module = builder.module
+
+    def splat(v, vt=vf):
+        return _splat(builder, v, vt)
+
+    def shuf(a, b, mask):
+        return _shuffle(builder, a, b, mask)
+
+    lanes = ir.Constant(vi, list(range(D8)))
+    zero = ir.Constant(vf, [0.0] * D8)
+    fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
+    sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
+    minnum = _declare(module, f"llvm.minnum.v8{name}", vf, [vf, vf])
+    jm32 = builder.trunc(jmask, _i32)
+    XI, YI, ZI, H2, IH2, ONE, FOUR = (splat(v) for v in (xi, yi, zi, h2, ih2, one, four))
+    c8 = ir.Constant(_i64, D8)
+    entry = builder.block
+    loop = builder.append_basic_block("density8.loop")
+    scatter = builder.append_basic_block("density8.scatter")
+    step = builder.append_basic_block("density8.next")
+    done = builder.append_basic_block("density8.done")
+    builder.branch(loop)
+    builder.position_at_end(loop)
+    k = builder.phi(_i64)
+    sumv = builder.phi(vf)
+    bits = builder.phi(_i64)
+    k.add_incoming(ir.Constant(_i64, 0), entry)
+    sumv.add_incoming(zero, entry)
+    bits.add_incoming(ir.Constant(_i64, 0), entry)
+    left = builder.sub(cnt, k)
+    left = builder.select(builder.icmp_unsigned("<", left, c8), left, c8)
+    live = builder.icmp_signed("<", lanes, splat(builder.trunc(left, _i32), vi))
+    row = builder.add(at, k)
+    rows, js = _lane_rows(builder, nbase, pkbase, row, left, jm32, v4, PACK * size, size)
+    # rows l and l + 4 side by side, then the 4x4 transpose within each half
+    c = [shuf(rows[lane], rows[lane + 4], list(range(8))) for lane in range(4)]
+    t0, t1 = shuf(c[0], c[1], _LO), shuf(c[0], c[1], _HI)
+    t2, t3 = shuf(c[2], c[3], _LO), shuf(c[2], c[3], _HI)
+    xj, yj, zj = shuf(t0, t2, _A), shuf(t0, t2, _B), shuf(t1, t3, _A)
+    if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
+        eload = _declare(module, "llvm.masked.load.v8i32.p0", vi,
+                         [ir.PointerType(vi), _i32, vb, vi])
+        eaddr = builder.add(nbase, builder.mul(row, ir.Constant(_i64, 4)))
+        ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)),
+                                   ir.Constant(_i32, 4), live, ir.Constant(vi, [0] * D8)])
+        xj, yj, zj = (_mirrored(builder, on, x, w) for on, x, w in
+                      zip(_walls_on(builder, ent, jmask, vi), (xj, yj, zj), args[13:16]))
+    dx = builder.fsub(XI, xj)
+    dy = builder.fsub(YI, yj)
+    dz = builder.fsub(ZI, zj)
+    r2 = builder.call(fma, [dz, dz, builder.call(fma, [dx, dx, builder.fmul(dy, dy)])])
+    inside = builder.and_(builder.fcmp_ordered("<", r2, H2), live)
+    # Wendland C2 without its constant (grid.kern): (1 - q)^4 (1 + 4 q), q = r / h
+    q = builder.call(sqrt, [builder.fmul(builder.call(minnum, [r2, H2]), IH2)])
+    d = builder.fsub(ONE, q)
+    d2 = builder.fmul(d, d)
+    w = builder.fmul(builder.fmul(d2, d2), builder.call(fma, [FOUR, q, ONE]))
+    w = builder.select(inside, w, zero)
+    news = builder.fadd(sumv, w)
+    mb = builder.zext(builder.bitcast(inside, ir.IntType(D8)), _i64)
+    newbits = builder.or_(bits, builder.shl(mb, k))
+    # (a ghost's term: its particle's only)
+    any_in = ir.Constant(_i1, 0) if ghost else builder.icmp_unsigned("!=", mb, ir.Constant(_i64, 0))
+    builder.cbranch(any_in, scatter, step)
+    builder.position_at_end(scatter)  # rho[j] += w, lane by lane (a j appears once per row)
+    for lane, jl in enumerate(js):
+        p = builder.inttoptr(builder.add(rbase, builder.mul(jl, ir.Constant(_i64, size))),
+                             ir.PointerType(ft))
+        old = builder.load(p)
+        old.align = size
+        st = builder.store(builder.fadd(old, builder.extract_element(w, ir.Constant(_i32, lane))),
+                           p)
+        st.align = size
+    builder.branch(step)
+    builder.position_at_end(step)
+    kn = builder.add(k, c8)
+    k.add_incoming(kn, step)
+    sumv.add_incoming(news, step)
+    bits.add_incoming(newbits, step)
+    builder.cbranch(builder.icmp_unsigned("<", kn, cnt), loop, done)
+    builder.position_at_end(done)
+
+    def half(v, n):
+        return builder.fadd(shuf(v, v, list(range(n))), shuf(v, v, list(range(n, 2 * n))))
+    v = half(half(news, 4), 2)
+    total = builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
+                         builder.extract_element(v, ir.Constant(_i32, 1)))
+    count = builder.call(_declare(module, "llvm.ctpop.i64", _i64, [_i64]), [newbits])
+    return context.make_tuple(builder, signature.return_type, [total, count, newbits])
+
+
+@intrinsic
+def density8_3d(typingctx, pk, rho, nbr, at, cnt, xi, yi, zi, h2, ih2, one, four, jmask):
+    ft = pk.dtype
+    sig = types.Tuple((ft, types.uint64, types.uint64))(pk, rho, nbr, types.uint64, types.uint64,
+                                                       *([ft] * 7), types.int64)
+    return sig, _density8_codegen(False)
+
+
+@intrinsic
+def density8_3d_ghost(typingctx, pk, rho, nbr, at, cnt, xi, yi, zi, h2, ih2, one, four, jmask,
+                      wx, wy, wz):
+    ft = pk.dtype
+    sig = types.Tuple((ft, types.uint64, types.uint64))(pk, rho, nbr, types.uint64, types.uint64,
+                                                       *([ft] * 7), types.int64, ft, ft, ft)
+    return sig, _density8_codegen(True)
+
+
+# density8_3d(pk, rho, nbr, at, cnt, xi, yi, zi, h2, ih2, one, four, jmask) -> (sum, count,
+# bits): Wendland C2's kernel sum (grid.kern, without its constant) of (xi, yi, zi) over the
+# entries nbr[at:at + cnt] (1 <= cnt <= D8_MAX_ROW) closer than sqrt(h2), each term also
+# added to rho[j]; j's position is the first three slots of its row of the flat packed rows
+# pk (forces.PACK_WIDTH slots a row). count: the entries closer than h; bit k of bits: entry
+# k is. Lane by lane over the blocks, then a fixed tree over the lanes.
+# density8_3d_ghost(..., jmask, wx, wy, wz): the same over wall-ghost entries (j | S <<
+# JBITS): j's position mirrored across the walls (wx, wy, wz) in S, and nothing added to
+# rho[j] (a ghost adds to its particle only).

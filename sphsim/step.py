@@ -154,9 +154,11 @@ class Stepper:
         """Put the particles in the order of the sort (sort_cells)."""
         n = self.n
         # reorder through scratch space the build overwrites anyway: pk (repacked by
-        # the density pass) and the neighbour list (rebuilt next), not extra buffers
+        # the density pass) and the neighbour list (rebuilt next), not extra buffers.
+        # The positions last: their new order stays in pk's position slots, where the
+        # list density reads them (layout.vector_density)
         dim = self.ch.dim
-        for arr in (self.pos, self.vel):
+        for arr in (self.vel, self.pos):
             scratch = self.pk[:, :dim].T
             grid.gather_vec(arr, self.perm, n, scratch)
             arr[:, :n] = scratch[:, :n]
@@ -211,6 +213,13 @@ class Stepper:
         if total > have or (total < ROW_SHRINK * have and have > 2 * self.capacity):
             self.nbr = np.zeros(max(int(total * ROW_ROOM), 2 * self.capacity), np.int32)
 
+    def moved(self) -> None:
+        """After positions were changed by hand (tests) and the lists kept: copy them to
+        the packed rows' position slots, which the list density reads with
+        layout.vector_density (the update pass and a list build's reorder do so)."""
+        n, dim = self.n, self.ch.dim
+        self.pk[:n, :dim] = self.pos[:, :n].T
+
     def row(self, i: int) -> np.ndarray:
         """Particle i's entries at the last build (a view: nbr[off[i]:off[i] + nl[i]])."""
         return self.nbr[self.off[i]: self.off[i] + self.nl[i]]
@@ -236,7 +245,7 @@ class Stepper:
         keeps its lists longer under the second."""
         nbad, d2, l0, l1, l2, h0, h1, h2 = self.passes["update"](
             self.pos, self.vel, self.acc_rows, self.rho, self.n, self.dtype.type(dt), self.prm,
-            self.obst, self.flags, self.ref, self.upart)
+            self.obst, self.flags, self.ref, self.upart, self.pk)
         skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
         if not d2 <= skin2:
             box2 = (float(h0) - float(l0)) ** 2 + (float(h1) - float(l1)) ** 2

@@ -141,3 +141,54 @@ def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, 
     eps = 1e-4 if precision == "float32" else 1e-12
     assert np.abs(a - b).max() <= eps * scale
     assert am == pytest.approx(bm, rel=10 * eps) and vm == bv
+
+
+@pytest.mark.parametrize("precision,h", [("float32", 0.1), ("float64", 0.1), ("float32", 0.15)])
+def test_the_vector_density_block_gives_the_scalar_loops_densities_and_rows(precision, h):
+    # a dam break in motion with mirror walls, its lists kept from the last step while the
+    # particles moved: the production list density against the same pass without the
+    # blocks, from the same state. h = 0.15 (3 spacings) makes rows of more than
+    # simd.D8_MAX_ROW real entries, which take the scalar loop
+    tables = {"scene": {"dim": 3, "precision": precision},
+              "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
+              "fluid": {"spacing": 0.05, "h": h}, "time": {"duration": 1.0},
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+    sim = Simulation(parse_scene(toml_text(tables), "simd-density.toml"))
+    sim.run(max_steps=40)
+    s, n = sim.stepper, sim.n
+    assert L.vector_density(s.ch) and not s.stale
+    assert np.array_equal(s.pk[:n, :3], s.pos[:, :n].T)  # the update pass keeps the copy
+    nr, nl = s.nr[:n], s.nl[:n]
+    assert np.any(nr % 8 != 0) and nr.max() > 16 and (nl - nr).max() > 8
+    if h > 0.1:
+        assert np.any(nr > simd.D8_MAX_ROW) and np.any(nr <= simd.D8_MAX_ROW)
+    state = [a.copy() for a in (s.nbr, s.nn, s.ng)]
+    got = []
+    for vector in (True, False):
+        s.nbr[:], s.nn[:], s.ng[:] = (a.copy() for a in state)
+        dp = grid.build_list_density_pass(s.ch, with_eos=True, vector=vector)
+        dp(s.pos, s.vel, n, s.prm, s.nbr, s.off, s.nn, s.nr, s.ng, s.nl, s.rho, s.prs, s.pk,
+           s.ref, s.plan)
+        got.append((s.rho[:n].astype(np.float64), s.nn[:n].copy(), s.ng[:n].copy(),
+                    [s.nbr[s.off[i]: s.off[i] + s.nl[i]].copy() for i in range(n)],
+                    s.pk[:n].astype(np.float64)))
+    (ra, nna, nga, rowa, pka), (rb, nnb, ngb, rowb, pkb) = got
+    # the same entries within h, first and in the same order (what the force pass reads),
+    # and the same rows: the entries beyond h may stand in another order (the scalar loop
+    # also swaps those that were within h at the last density)
+    assert np.array_equal(nna, nnb) and np.array_equal(nga, ngb)
+    nr = s.nr[:n]
+    for i in range(n):
+        a, b = rowa[i], rowb[i]
+        assert np.array_equal(a[:nna[i]], b[:nna[i]]), i
+        assert np.array_equal(a[nr[i]:nr[i] + nga[i]], b[nr[i]:nr[i] + nga[i]]), i
+        assert np.array_equal(np.sort(a[:nr[i]]), np.sort(b[:nr[i]])), i
+        assert np.array_equal(np.sort(a[nr[i]:]), np.sort(b[nr[i]:])), i
+    before = state[0]
+    reordered = sum(not np.array_equal(before[s.off[i]: s.off[i] + s.nl[i]], rowa[i])
+                    for i in range(n))
+    assert reordered > 0  # entries crossed h since the last density: rows were reordered
+    # the block sums eight terms as a tree, the loop one by one: round-off apart
+    eps = 2e-6 if precision == "float32" else 1e-13
+    assert np.abs(ra / rb - 1).max() <= eps
+    assert np.abs(pka - pkb).max() <= 1e3 * eps * np.abs(pkb).max()

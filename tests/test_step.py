@@ -56,6 +56,7 @@ def test_kept_lists_stay_exact_while_particles_move_less_than_half_the_skin(wall
         d = rng.normal(size=(3, s.n))
         d *= rng.uniform(0, 0.49 * skin * h, s.n) / np.linalg.norm(d, axis=0)
         s.pos[:, : s.n] = np.clip(ref + d, 1e-9, 1 - 1e-9)
+        s.moved()  # (the list density reads the positions' copy in the packed rows)
         s.density(build=False)  # the kept lists, reordered
         lists_equal_brute_force(sim, mirror=walls == "mirror")
 
@@ -196,6 +197,7 @@ def test_a_particle_crossing_the_middle_of_a_narrow_domain_keeps_its_wall(monkey
     s.neighbour_pass()
     k = int(np.flatnonzero(s.ids[: s.n] == 0)[0])
     s.pos[0, k] += 0.001  # now 0.0005 right of the middle, far less than half the skin
+    s.moved()
     s.density(build=False)
     assert any(e >> L.JBITS & 1 for e in s.neighbours(k))  # it does have x-ghosts
     ref = {tuple(np.round(s.pos[:, i], 12)): s.ref[:, i].astype(float) for i in range(s.n)}
