@@ -662,31 +662,41 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
 
 @inline
 def density8_segment(base, b, GHOSTS, xi, yi, zi, wx, wy, wz, pk, nbr, prm, rho):
-    """density_segment over the entries base:base + b of nbr (1 <= b <= simd.D8_MAX_ROW),
-    the real ones with SCATTER or (GHOSTS) the wall ghosts, in 3D with Wendland C2, eight at
-    a time (simd.density8_3d[_ghost]; pk flat, its rows' position slots current:
-    layout.vector_density). The entries are then reordered as density_segment does (those
-    within h in their order first, each swapped with slot c where the two differ), and only
-    where an entry within h follows one beyond it: most rows are in order from the last
-    step. Returns (sum, how many are within h)."""
+    """density_segment over the entries base:base + b of nbr (b >= 1), the real ones with
+    SCATTER or (GHOSTS) the wall ghosts, in 3D with Wendland C2, eight at a time
+    (simd.density8_3d[_ghost], up to simd.D8_MAX_ROW entries a call; pk flat, its rows'
+    position slots current: layout.vector_density). The entries are then reordered as
+    density_segment does (those within h in their order first, each swapped with slot c
+    where the two differ), and only where an entry within h follows one beyond it: most
+    rows are in order from the last step. Returns (sum, how many are within h)."""
     at = np.uint64(base)
-    cnt = np.uint64(b)
-    if GHOSTS:
-        acc, c, bits = simd.density8_3d_ghost(pk, rho, nbr, at, cnt, xi, yi, zi, prm[L.H2],
-                                              prm[L.IH2], prm[L.ONE], prm[L.FOUR], L.JMASK, wx,
-                                              wy, wz)
-    else:
-        acc, c, bits = simd.density8_3d(pk, rho, nbr, at, cnt, xi, yi, zi, prm[L.H2],
-                                        prm[L.IH2], prm[L.ONE], prm[L.FOUR], L.JMASK)
-    if bits & (bits + np.uint64(1)) != np.uint64(0):  # not a run of ones from bit 0
-        cc = np.uint64(0)
-        for k in range(np.uint64(0), cnt):
-            if (bits >> k) & np.uint64(1):
-                if cc != k:
-                    e = nbr[at + k]
-                    nbr[at + k] = nbr[at + cc]
-                    nbr[at + cc] = e
-                cc += np.uint64(1)
+    end = np.uint64(b)
+    acc = prm[L.ZERO]
+    c = np.uint64(0)  # the entries within h so far
+    q = np.uint64(0)
+    while q < end:  # (a call's entries are not moved by the reordering before it)
+        cnt = min(end - q, np.uint64(simd.D8_MAX_ROW))
+        if GHOSTS:
+            s, m, bits = simd.density8_3d_ghost(pk, rho, nbr, at + q, cnt, xi, yi, zi,
+                                                prm[L.H2], prm[L.IH2], prm[L.ONE], prm[L.FOUR],
+                                                L.JMASK, wx, wy, wz)
+        else:
+            s, m, bits = simd.density8_3d(pk, rho, nbr, at + q, cnt, xi, yi, zi, prm[L.H2],
+                                          prm[L.IH2], prm[L.ONE], prm[L.FOUR], L.JMASK)
+        acc += s
+        # in place already when all before are within h and so is a run of these from the
+        # first: bits + 1 a power of two (0 for all 64)
+        if c != q or bits & (bits + np.uint64(1)) != np.uint64(0):
+            for k in range(np.uint64(0), cnt):
+                if (bits >> k) & np.uint64(1):
+                    if c != q + k:
+                        e = nbr[at + q + k]
+                        nbr[at + q + k] = nbr[at + c]
+                        nbr[at + c] = e
+                    c += np.uint64(1)
+        else:
+            c += m
+        q += cnt
     return acc, np.int64(c)
 
 
@@ -777,8 +787,8 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
     pass. Without periodic axes (layout.half_pairs)
     a row holds the particles after i, and each pair's term is added to both
     (chunk_plan). With `with_eos` the pressure is computed in the same pass. The real
-    entries go eight at a time where layout.vector_density allows (rows of at most
-    simd.D8_MAX_ROW of them; vector=False: the scalar loop for all, for the tests)."""
+    entries and the ghosts go eight at a time where layout.vector_density allows
+    (density8_segment; vector=False: the scalar loop, for the tests)."""
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
     MIRROR = ch.mirror
@@ -789,7 +799,6 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
     HALF = L.half_pairs(ch)
     NC = NCOLOUR if HALF else 1
     V8 = vector and L.vector_density(ch)
-    D8_MAX_ROW = simd.D8_MAX_ROW
 
     @pjit
     def list_density_pass(pos, vel, n, prm, nbr, off, nn, nr, ng, nl, rho, prs, pk, ref, plan):
@@ -820,9 +829,11 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
                         zi = pos[2, i] if DIM == 3 else z
                         # nn[i], ng[i]: the entries within h at the last density (after a
                         # build the whole segments: Stepper.density)
-                        if V8 and 0 < nr[i] <= D8_MAX_ROW:
-                            acc, m = density8_segment(off[i], nr[i], False, xi, yi, zi, z, z, z,
-                                                      pkf, nbr, prm, rho)
+                        if V8:
+                            acc, m = z, 0
+                            if nr[i] > 0:
+                                acc, m = density8_segment(off[i], nr[i], False, xi, yi, zi, z, z,
+                                                          z, pkf, nbr, prm, rho)
                         else:
                             acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
                                                      HALF, xi, yi, zi, z, z, z, pos, nbr, prm,
@@ -833,7 +844,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
                             if nl[i] > nr[i]:  # most particles are far from the walls
                                 wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i],
                                                       prm, DIM, P0, P1, P2)
-                                if V8 and nl[i] - nr[i] <= D8_MAX_ROW:
+                                if V8:
                                     ga, m = density8_segment(off[i] + nr[i], nl[i] - nr[i], True,
                                                              xi, yi, zi, wx, wy, wz, pkf, nbr,
                                                              prm, rho)

@@ -148,7 +148,7 @@ def test_the_vector_density_block_gives_the_scalar_loops_densities_and_rows(prec
     # a dam break in motion with mirror walls, its lists kept from the last step while the
     # particles moved: the production list density against the same pass without the
     # blocks, from the same state. h = 0.15 (3 spacings) makes rows of more than
-    # simd.D8_MAX_ROW real entries, which take the scalar loop
+    # simd.D8_MAX_ROW real entries, which take more than one call of the block
     tables = {"scene": {"dim": 3, "precision": precision},
               "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
               "fluid": {"spacing": 0.05, "h": h}, "time": {"duration": 1.0},
