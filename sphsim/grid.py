@@ -687,17 +687,27 @@ def density8_segment(base, b, GHOSTS, xi, yi, zi, wx, wy, wz, pk, nbr, prm, rho)
         # in place already when all before are within h and so is a run of these from the
         # first: bits + 1 a power of two (0 for all 64)
         if c != q or bits & (bits + np.uint64(1)) != np.uint64(0):
-            for k in range(np.uint64(0), cnt):
-                if (bits >> k) & np.uint64(1):
-                    if c != q + k:
-                        e = nbr[at + q + k]
-                        nbr[at + q + k] = nbr[at + c]
-                        nbr[at + c] = e
-                    c += np.uint64(1)
+            c = reorder_by_bits(nbr, at, q, cnt, bits, c)
         else:
             c += m
         q += cnt
     return acc, np.int64(c)
+
+
+@jit
+def reorder_by_bits(nbr, at, q, cnt, bits, c):
+    """density_segment's reordering of the entries at + q .. at + q + cnt - 1 of nbr from
+    the bits of those within h (bit k: entry q + k), c of the segment's entries before them
+    within h; returns c after them. A call of its own, not inlined: it runs for the rows
+    whose order changed, and kept out of the pass it keeps the hot loop small."""
+    for k in range(np.uint64(0), cnt):
+        if (bits >> k) & np.uint64(1):
+            if c != q + k:
+                e = nbr[at + q + k]
+                nbr[at + q + k] = nbr[at + c]
+                nbr[at + c] = e
+            c += np.uint64(1)
+    return c
 
 
 @jit
