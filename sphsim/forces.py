@@ -32,11 +32,11 @@ from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point
                    walls_of, written_range)
 from .jit import inline, jit, pjit
 from .kernels import lap_visc
-from .simd import (ACC_SLOTS, force8_3d, force8_3d_free, force8_3d_noslip, force8_3d_visc,
+from .simd import (ACC_SLOTS, PACK, force8_3d, force8_3d_free, force8_3d_noslip, force8_3d_visc,
                    force8_3d_visc_free, force8_3d_visc_noslip)
 
 
-PACK_WIDTH = 8  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
+PACK_WIDTH = PACK  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
 
 
 def acc_width(dim: int) -> int:

@@ -662,13 +662,15 @@ def density_segment(base, a, m, b, GHOSTS, SCATTER, xi, yi, zi, wx, wy, wz, pos,
 
 @inline
 def density8_segment(base, b, GHOSTS, xi, yi, zi, wx, wy, wz, pk, nbr, prm, rho):
-    """density_segment over the entries base:base + b of nbr (b >= 1), the real ones with
-    SCATTER or (GHOSTS) the wall ghosts, in 3D with Wendland C2, eight at a time
+    """density_segment over the entries base:base + b of nbr, the real ones with SCATTER or
+    (GHOSTS) the wall ghosts, in 3D with Wendland C2, eight at a time
     (simd.density8_3d[_ghost], up to simd.D8_MAX_ROW entries a call; pk flat, its rows'
-    position slots current: layout.vector_density). The entries are then reordered as
-    density_segment does (those within h in their order first, each swapped with slot c
-    where the two differ), and only where an entry within h follows one beyond it: most
-    rows are in order from the last step. Returns (sum, how many are within h)."""
+    position slots current: layout.vector_density). The entries within h are then moved
+    to the front in their order (reorder_by_bits), and only where one follows an entry
+    beyond h: most rows are in order from the last step. The entries within h end as
+    density_segment leaves them; those beyond h may stand in another order (it also
+    swaps those that were within h at the last density). Returns (sum, how many are
+    within h)."""
     at = np.uint64(base)
     end = np.uint64(b)
     acc = prm[L.ZERO]
@@ -696,10 +698,11 @@ def density8_segment(base, b, GHOSTS, xi, yi, zi, wx, wy, wz, pk, nbr, prm, rho)
 
 @jit
 def reorder_by_bits(nbr, at, q, cnt, bits, c):
-    """density_segment's reordering of the entries at + q .. at + q + cnt - 1 of nbr from
-    the bits of those within h (bit k: entry q + k), c of the segment's entries before them
-    within h; returns c after them. A call of its own, not inlined: it runs for the rows
-    whose order changed, and kept out of the pass it keeps the hot loop small."""
+    """Move the entries at + q .. at + q + cnt - 1 of nbr that are within h (bit k of bits:
+    entry q + k is) to the front, in their order, each swapped with slot c where the two
+    differ; c: the segment's entries before them within h. Returns c after them. A call
+    of its own, not inlined: it runs for the rows whose order changed, and kept out of
+    the pass it keeps the hot loop small."""
     for k in range(np.uint64(0), cnt):
         if (bits >> k) & np.uint64(1):
             if c != q + k:
@@ -840,10 +843,8 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
                         # nn[i], ng[i]: the entries within h at the last density (after a
                         # build the whole segments: Stepper.density)
                         if V8:
-                            acc, m = z, 0
-                            if nr[i] > 0:
-                                acc, m = density8_segment(off[i], nr[i], False, xi, yi, zi, z, z,
-                                                          z, pkf, nbr, prm, rho)
+                            acc, m = density8_segment(off[i], nr[i], False, xi, yi, zi, z, z, z,
+                                                      pkf, nbr, prm, rho)
                         else:
                             acc, m = density_segment(off[i], 0, min(nn[i], nr[i]), nr[i], False,
                                                      HALF, xi, yi, zi, z, z, z, pos, nbr, prm,

@@ -160,7 +160,8 @@ scan16_3d = _scan16(3)
 # ---------------------------------------------------------------------------
 # the force pass's real neighbours, eight at a time
 
-F8 = 8  # lanes of the force block: one packed row (forces.PACK_WIDTH slots) per lane
+F8 = 8  # lanes of the force block: one packed row per lane
+PACK = 8  # slots of a packed row (forces.PACK_WIDTH, grid.pack_row)
 ACC_SLOTS = 4  # slots of a 3D acceleration row (forces.acc_width): x, y, z and a spare
 _LO, _HI = [0, 8, 1, 9, 4, 12, 5, 13], [2, 10, 3, 11, 6, 14, 7, 15]
 _A, _B = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
@@ -171,6 +172,26 @@ def _bases(context, builder, signature, args):
     """The data addresses (as i64) of the first three arguments, arrays."""
     return [builder.ptrtoint(context.make_array(t)(context, builder, a).data, _i64)
             for t, a in zip(signature.args[:3], args[:3])]
+
+
+def _hsum8(builder, v):
+    """The sum of an 8-lane vector's lanes as a fixed tree: halves, then quarters, then
+    pairs (the same order whatever the thread count or the block count)."""
+    def half(v, k):
+        return builder.fadd(_shuffle(builder, v, v, list(range(k))),
+                            _shuffle(builder, v, v, list(range(k, 2 * k))))
+    v = half(half(v, 4), 2)
+    return builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
+                        builder.extract_element(v, ir.Constant(_i32, 1)))
+
+
+def _entries(builder, nbase, row, live, vi, vb):
+    """The entries nbr[row:row + 8] as one vector (masked: the dead lanes 0)."""
+    eload = _declare(builder.module, "llvm.masked.load.v8i32.p0", vi,
+                     [ir.PointerType(vi), _i32, vb, vi])
+    eaddr = builder.add(nbase, builder.mul(row, ir.Constant(_i64, 4)))
+    return builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)), ir.Constant(_i32, 4),
+                                live, ir.Constant(vi, [0] * vi.count)])
 
 
 def _lane_rows(builder, nbase, pkbase, row, left, jm32, vtype, rowbytes, align):
@@ -253,8 +274,6 @@ def _force8(context, builder, signature, args, viscous, ghost):
 
     lanes = ir.Constant(vi, list(range(F8)))
     zero = ir.Constant(vf, [0.0] * F8)
-    eload = _declare(module, "llvm.masked.load.v8i32.p0", vi,
-                     [ir.PointerType(vi), _i32, vb, vi])
     fma = _declare(module, f"llvm.fma.v8{name}", vf, [vf, vf, vf])
     sqrt = _declare(module, f"llvm.sqrt.v8{name}", vf, [vf])
     jm32 = builder.trunc(jmask, _i32)
@@ -280,11 +299,9 @@ def _force8(context, builder, signature, args, viscous, ghost):
     left = builder.select(builder.icmp_unsigned("<", left, c8), left, c8)
     live = builder.icmp_signed("<", lanes, splat(builder.trunc(left, _i32), vi))
     row = builder.add(at, k)
-    eaddr = builder.add(nbase, builder.mul(row, ir.Constant(_i64, 4)))
-    ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)), ir.Constant(_i32, 4),
-                               live, ir.Constant(vi, [0] * F8)])
+    ent = _entries(builder, nbase, row, live, vi, vb)
     j = builder.and_(ent, splat(jm32, vi))
-    rows, js = _lane_rows(builder, nbase, pkbase, row, left, jm32, vf, F8 * size, size)
+    rows, js = _lane_rows(builder, nbase, pkbase, row, left, jm32, vf, PACK * size, size)
     xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
     if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
         xyz, vel = [xj, yj, zj], [vxj, vyj, vzj]
@@ -353,14 +370,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     builder.cbranch(builder.icmp_unsigned("<", kn, cnt), loop, done)
     builder.position_at_end(done)
 
-    def hsum(v):  # a fixed tree: halves, then quarters, then pairs
-        def half(v, k):
-            return builder.fadd(shuf(v, v, list(range(k))), shuf(v, v, list(range(k, 2 * k))))
-        v = half(half(v, 4), 2)
-        return builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
-                            builder.extract_element(v, ir.Constant(_i32, 1)))
-
-    return context.make_tuple(builder, signature.return_type, [hsum(v) for v in new])
+    return context.make_tuple(builder, signature.return_type, [_hsum8(builder, v) for v in new])
 
 
 def _force8_intrinsic(viscous, ghost=None):
@@ -408,7 +418,6 @@ force8_3d_visc_noslip = _force8_intrinsic(True, "noslip")
 # the list density's real neighbours, eight at a time
 
 D8 = 8  # lanes of the density block
-PACK = 8  # slots of a packed row (forces.PACK_WIDTH, which imports this module)
 D8_MAX_ROW = 64  # the longest segment it takes (one bit per entry in a 64-bit word)
 
 
@@ -465,11 +474,7 @@ def _density8(context, builder, signature, args, ghost):
     t2, t3 = shuf(c[2], c[3], _LO), shuf(c[2], c[3], _HI)
     xj, yj, zj = shuf(t0, t2, _A), shuf(t0, t2, _B), shuf(t1, t3, _A)
     if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
-        eload = _declare(module, "llvm.masked.load.v8i32.p0", vi,
-                         [ir.PointerType(vi), _i32, vb, vi])
-        eaddr = builder.add(nbase, builder.mul(row, ir.Constant(_i64, 4)))
-        ent = builder.call(eload, [builder.inttoptr(eaddr, ir.PointerType(vi)),
-                                   ir.Constant(_i32, 4), live, ir.Constant(vi, [0] * D8)])
+        ent = _entries(builder, nbase, row, live, vi, vb)
         xj, yj, zj = (_mirrored(builder, on, x, w) for on, x, w in
                       zip(_walls_on(builder, ent, jmask, vi), (xj, yj, zj), args[13:16]))
     dx = builder.fsub(XI, xj)
@@ -508,12 +513,7 @@ def _density8(context, builder, signature, args, ghost):
     bits.add_incoming(newbits, step)
     builder.cbranch(builder.icmp_unsigned("<", kn, cnt), loop, done)
     builder.position_at_end(done)
-
-    def half(v, n):
-        return builder.fadd(shuf(v, v, list(range(n))), shuf(v, v, list(range(n, 2 * n))))
-    v = half(half(news, 4), 2)
-    total = builder.fadd(builder.extract_element(v, ir.Constant(_i32, 0)),
-                         builder.extract_element(v, ir.Constant(_i32, 1)))
+    total = _hsum8(builder, news)
     count = builder.call(_declare(module, "llvm.ctpop.i64", _i64, [_i64]), [newbits])
     return context.make_tuple(builder, signature.return_type, [total, count, newbits])
 
