@@ -7,8 +7,9 @@
     python benchmarks/bench_table.py --readme README.md     # also fill the README's block
 
 The tables go between `<!-- bench:speed -->` ... `<!-- /bench:speed -->` (and
-`bench:phases`, `bench:accuracy`) markers in each target file; a file without
-the markers is left alone and the block is printed instead. The plots
+`bench:phases`, `bench:accuracy`; `bench:sweep` takes only the --extra-json
+tables, as the top-level README does) markers in each target file; a file
+without the markers is left alone and the block is printed instead. The plots
 (speed.png, pareto.png) and the raw JSON go to benchmarks/results/.
 """
 
@@ -173,9 +174,11 @@ def main(argv=None) -> None:
         if a.threads:
             args += ["--threads", a.threads]
         speed = run_bench(args, RESULTS / "speed.json")
-    blocks = {"speed": "\n\n".join([speed_markdown(speed)] + [
-        speed_markdown(json.loads(p.read_text())) for p in a.extra_json]),
-        "phases": phases_markdown(speed)}
+    extra = [speed_markdown(json.loads(p.read_text())) for p in a.extra_json]
+    blocks = {"speed": "\n\n".join([speed_markdown(speed)] + extra),
+              "phases": phases_markdown(speed)}
+    if extra:
+        blocks["sweep"] = "\n\n".join(extra)
     if a.accuracy or a.accuracy_json:
         if a.accuracy_json:
             acc = json.loads(a.accuracy_json.read_text())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
 import time
@@ -218,9 +219,16 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
                    f"{sim.frames} frames; continue with: sphsim run {scene or ''} --resume {path}",
                    err=True)
         sys.exit(130)
-    except OutputError:
+    except OutputError as e:
         prog.close()
         writer.close()
+        if writer.close_failed:
+            # HDF5 could not close the file (the disk is full) and would crash in its own
+            # clean-up at exit: report, then leave without it (what was flushed stays)
+            click.echo(f"sphsim: error: {e}", err=True)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(e.exit_code)
         raise
     finally:
         signal.signal(signal.SIGTERM, old)

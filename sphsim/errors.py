@@ -8,10 +8,23 @@ Exit statuses used by the command line:
 """
 
 
+import re
+
+# the line boundaries str.splitlines() knows, and the spaces around them
+_BREAKS = re.compile(r"[ \t]*[\n\r\v\f\x1c\x1d\x1e\x85\u2028\u2029]+[ \t]*")
+
+
 class SphsimError(Exception):
-    """Base class: an error with a message meant for the user."""
+    """Base class: an error with a message meant for the user.
+
+    The message is kept to one line: a line break in it (from a library's message,
+    such as HDF5's on a full disk) becomes a space. Names and values the user wrote
+    are quoted where they hold one (scene._shown), so nothing they wrote is lost."""
 
     exit_code = 1
+
+    def __init__(self, message: str = "", *rest) -> None:
+        super().__init__(_BREAKS.sub(" ", str(message)).strip(), *rest)
 
 
 class InputError(SphsimError):

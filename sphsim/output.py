@@ -129,6 +129,7 @@ class Writer:
 
     def __init__(self, f: h5py.File, path: Path, fields: list[str], precision: str):
         self.f, self.path, self.fields = f, path, fields
+        self.close_failed = False  # set by close() when HDF5 could not close the file
         self.out_dtype = np.dtype(precision)
         # the datasets a frame writes, looked up once (h5py lookups are slow); create and
         # resume make the writer once the file holds them
@@ -368,6 +369,10 @@ class Writer:
             write_xdmf(self.path, dim, self.fields, str(self.out_dtype), times[:k], offs[:k],
                        counts[:k])
         except (OSError, ValueError, RuntimeError):
+            # HDF5 keeps a file it could not flush (a full disk) open, and its own clean-up
+            # at the interpreter's exit then crashes (seen with h5py 3.x on HDF5 1.14): the
+            # command line leaves without that clean-up when this is set (cli.run)
+            self.close_failed = True
             try:
                 self.f.close()
             except Exception:  # noqa: BLE001 - closing a broken file must not hide the first error

@@ -56,6 +56,13 @@ class Scene:
         return parse_scene(self.text, self.source, list(self.overrides) + list(overrides))
 
 
+def _shown(text: str) -> str:
+    """A name or value from the user as the message shows it: as written, or quoted with
+    escapes (repr) where it holds a line break or another unprintable character, so the
+    message stays one line and says exactly what was written."""
+    return text if text.isprintable() else repr(text)
+
+
 def _fail(source: str, where: str, msg: str) -> SceneError:
     loc = f"{source}: {where}: " if where else f"{source}: "
     return SceneError(loc + msg)
@@ -97,7 +104,7 @@ def parse_scene(text: str, source: str = "<scene>", overrides: list[str] | None 
         if not overrides:
             raise
         # the value at fault may come from the command line, not the file: say so
-        raise SceneError(f"{e} (with --set {' --set '.join(overrides)})") from None
+        raise SceneError(f"{e} (with --set {' --set '.join(map(_shown, overrides))})") from None
     scene.overrides = overrides
     return scene
 
@@ -118,7 +125,7 @@ def _apply_override(raw: dict, ov: str, source: str) -> None:
         raise SceneError(f"--set {ov!r}: expected table.key=value, e.g. --set fluid.spacing=0.01")
     name, value = ov.split("=", 1)
     parts = name.strip().split(".")
-    where = f"--set {name.strip()}"
+    where = f"--set {_shown(name.strip())}"
     if len(parts) == 2 and parts[0] in SINGLE_TABLES:
         table, key = parts
         raw.setdefault(table, {})
@@ -225,7 +232,7 @@ def _read_table(items: dict, table: str, dim: int, source: str, where: str) -> d
     for key in items:
         if key not in params:
             hint = difflib.get_close_matches(key, list(params), n=1)
-            raise _fail(source, f"{where} {key}",
+            raise _fail(source, f"{where} {_shown(key)}",
                         "unknown key" + (f"; did you mean '{hint[0]}'?" if hint else
                                          f"; valid keys: {', '.join(params)}"))
     for key, p in params.items():
@@ -250,12 +257,12 @@ def _validate(raw: dict, text: str, source: str) -> Scene:
                                               all(isinstance(x, dict) for x in item))
         if table not in SINGLE_TABLES + ARRAY_TABLES and not is_table:
             homes = [p.table for p in PARAMS if p.key == table]
-            raise _fail(source, table, "is a key outside any table; put it under its table " +
+            raise _fail(source, _shown(table), "is a key outside any table; put it under its table " +
                         (f"header: [{homes[0]}]" if homes else
                          f"header, one of: {', '.join(SINGLE_TABLES + ARRAY_TABLES)}"))
         if table not in SINGLE_TABLES + ARRAY_TABLES:
             hint = difflib.get_close_matches(table, SINGLE_TABLES + ARRAY_TABLES, n=1)
-            raise _fail(source, f"[{table}]", "unknown table" +
+            raise _fail(source, f"[{_shown(table)}]", "unknown table" +
                         (f"; did you mean [{hint[0]}]?" if hint else
                          f"; valid tables: {', '.join(SINGLE_TABLES + ARRAY_TABLES)}"))
     for table in ARRAY_TABLES:

@@ -103,9 +103,9 @@ TABLES = list(SINGLE_TABLES + ARRAY_TABLES)
 CHOICES = sorted({str(c) for p in PARAMS if p.choices for c in p.choices})
 
 text = st.text(st.characters(blacklist_categories=("Cs",)), max_size=20)  # TOML text has no surrogates
-# key names without line breaks (a key with one is a known defect: see
-# test_a_key_with_a_line_break_gives_a_one_line_message)
-plain_text = st.text(st.characters(blacklist_categories=("Cs", "Cc", "Zl", "Zp")), max_size=12)
+# key names and values, line breaks and other control characters included (the message
+# quotes such a name with escapes: test_a_key_with_a_line_break_gives_a_one_line_message)
+plain_text = st.text(st.characters(blacklist_categories=("Cs",)), max_size=12)
 names = st.one_of(st.sampled_from(KEYS), st.sampled_from(TABLES), plain_text)
 floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                    st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, -1e300, 1e-9, 1e9,
@@ -248,18 +248,30 @@ def test_overrides_load_or_raise_scene_error(name, value):
         assert len(str(e).strip().splitlines()) == 1, str(e)
 
 
-@pytest.mark.xfail(strict=True, reason="defect: scene.py prints unknown key and table names "
-                   "and --set text raw, so a line break in them splits the message (use repr)")
 @pytest.mark.parametrize("name", ["a\nb", "x\ry", "\u2028"])
 def test_a_key_with_a_line_break_gives_a_one_line_message(name):
-    texts = [dumps({"fluid": {name: 1}}), dumps({name: 0.0}), dumps({name: {}})]
+    def scene_with(table, value):
+        t = small_scene(2)
+        if table is None:
+            t[name] = value
+        else:
+            t[table][name] = value
+        return dumps(t)
+
+    texts = [scene_with("fluid", 1), scene_with(None, 0.0), scene_with(None, {})]
+    shown = repr(name)[1:-1]  # the name as the message quotes it: escapes, not the break
     for text in texts:
         with pytest.raises(SceneError) as e:
             parse_scene(text, "<fuzz>")
         assert len(str(e.value).splitlines()) == 1, str(e.value)
-    with pytest.raises(SceneError) as e:
-        parse_scene(toml_text(small_scene(2)), "<fuzz>", [f"output.level={name}"])
-    assert len(str(e.value).splitlines()) == 1, str(e.value)
+        assert shown in str(e.value), str(e.value)
+    # --set strips the spaces around a name (a line break counts), so put it inside one
+    inner = f"k{name}k"
+    for ov in (f"output.level={inner}", f"fluid.{inner}=1", f"{inner}.spacing=1"):
+        with pytest.raises(SceneError) as e:
+            parse_scene(toml_text(small_scene(2)), "<fuzz>", [ov])
+        assert len(str(e.value).splitlines()) == 1, str(e.value)
+        assert repr(inner)[1:-1] in str(e.value), str(e.value)
 
 
 @pytest.mark.parametrize("spacing", [1e-60, 1e-300])
@@ -441,10 +453,6 @@ def test_a_flush_that_fails_mid_run_exits_4(scene_file, in_tmp, cli, monkeypatch
     assert len(read_frames(out)) >= 3
 
 
-@pytest.mark.xfail(strict=True, reason="defect: on a real full disk the run prints the error "
-                   "but h5py's message has a line break, and the process then dies with a "
-                   "segmentation fault at exit (status 139, not 4): the HDF5 file that failed "
-                   "to flush is still open when the interpreter shuts down")
 def test_a_write_failure_on_a_tiny_tmpfs(scene_file, in_tmp):
     """A real full disk: a 1 MB tmpfs (root on Linux), the real program in a child
     process (a crash must not take the test run with it)."""
