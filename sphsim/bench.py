@@ -259,6 +259,16 @@ def machine_info() -> dict:
     return info
 
 
+def busy_cores(interval: float = 0.5) -> float:
+    """How many cores other processes keep busy now: the machine's CPU use over
+    `interval` seconds while this process sleeps (its numba threads wait passively).
+    Unlike the load average, a minute's decaying mean, this leaves out the bench's own
+    compile and a run of ours that ended just before."""
+    import psutil
+
+    return psutil.cpu_percent(interval=interval) / 100.0 * (psutil.cpu_count() or 1)
+
+
 def _threading_layer() -> str:
     import numba
 
@@ -1261,6 +1271,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
             + (f", {jit['phased_s']:.2f} s (phased passes)" if phases else "")
             + f" on a {jit['particles']}-particle copy ({jit['how']})")
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        others = busy_cores()
         rows = []
         for t in threads:
             if t is not None:
@@ -1287,6 +1298,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
     title = (f"sphsim bench: {base.source} ({base['scene.name'] or 'unnamed'}, {base.dim}D, "
              f"{base['scene.precision']}); {machine['cpu']}, numba {machine['numba_version']}")
     machine["load_before"] = load
+    machine["busy_before"] = others
     out = [speed_table(rows), "", fused_table(rows)]
     if phases:
         out += ["", phase_table(rows)]
@@ -1297,10 +1309,11 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
             f"JIT: the first step took {jit['production_s']:.2f} s (production passes)"
             + (f" and {jit['phased_s']:.2f} s (phased passes)" if phases else "")
             + f", {jit['how']}, before the timings"]
-    busy = [t for t in {r["threads"] for r in rows} if t > 1 and load + t > machine["cores_usable"] + 0.5]
+    busy = [t for t in {r["threads"] for r in rows}
+            if t > 1 and others + t > machine["cores_usable"] + 0.5]
     if busy:
-        out.append(f"warning: the load average was {load:.1f} before the run on "
-                   f"{machine['cores_usable']} cores: with {max(busy)} threads each parallel pass "
+        out.append(f"warning: other processes kept {others:.1f} of {machine['cores_usable']} cores "
+                   f"busy just before the timings: with {max(busy)} threads each parallel pass "
                    "waits for a thread the OS has given to another process, so these timings are "
                    "inflated; use --threads 1 or a quiet machine")
     _emit("\n".join(out), to_err)

@@ -145,6 +145,7 @@ def test_speed_run_times_every_phase(in_tmp, cli):
     assert doc["columns"] == bench.columns()
     assert all(list(row) == bench.columns() for row in doc["rows"])
     assert {"cpu", "cores", "threads", "numba_version", "numpy_version"} <= set(doc["machine"])
+    assert 0 <= doc["machine"]["busy_before"] <= doc["machine"]["cores"]
     assert math.isfinite(doc["fit"]["1"]["p"])
     for row in doc["rows"]:
         assert row["unstable"] == ""
@@ -168,6 +169,36 @@ def test_speed_run_times_every_phase(in_tmp, cli):
         assert row["steps_per_s"] == pytest.approx(1e3 / row["ms_per_step"])
     png = in_tmp / "speed.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_busy_cores_counts_another_process_and_not_our_own_work_before():
+    """The warning's measure: a process spinning on one core is counted; this process's
+    own work a moment before is not (the load average would count both)."""
+    import subprocess
+    import sys
+    import time
+
+    t0 = time.perf_counter()
+    x = 0
+    while time.perf_counter() - t0 < 1.0:  # our own work, just before
+        x += 1
+    without = bench.busy_cores(0.5)
+    cores = bench.machine_info()["cores"]
+    if without > cores - 0.8:
+        pytest.skip(f"the machine is saturated ({without:.1f} of {cores} cores busy): no room "
+                    "to see one more process")
+    spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        with_spin = bench.busy_cores(0.5)
+    finally:
+        spin.kill()
+        spin.wait()
+    # the spinner is one core more, give or take what else the machine does (the same in
+    # both); a measure that counted our own second of work (the load average) would not
+    # tell the two apart
+    assert with_spin - without >= 0.5, (without, with_spin)
+    assert 0 <= without and with_spin <= cores
 
 
 def test_default_blocks_last_whole_rebuild_intervals():
