@@ -92,15 +92,15 @@ PARAMS: tuple[Param, ...] = (
       "Rest density rho0 (default 1000, or, when fluid.mass is given, the density of the "
       "initial lattice: mass x the kernel sum over the lattice).", lo=0.0, lo_open=True),
     P("fluid", "spacing", "float", "m", REQUIRED,
-      "Lattice spacing of the initial particles (at least 1 micrometre: below it the kernel "
-      "constants, h^-9, overflow).", lo=1e-6),
+      "Lattice spacing of the initial particles (1 micrometre to 1 km: outside that the "
+      "kernel constants, h^-9, overflow or vanish in float32).", lo=1e-6, hi=1e3),
     P("fluid", "mass", "float", "kg", AUTO,
       "Mass of each particle (default: the mass at which the initial lattice has exactly the "
       "rest density, rest_density / kernel sum over the lattice, within a few % of "
       "rest_density * spacing^dim).", lo=0.0, lo_open=True),
     P("fluid", "h", "float", "m", AUTO,
-      "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing).",
-      lo=1e-6),
+      "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing; "
+      "at most 6 km, as spacing).", lo=1e-6, hi=6e3),
     P("fluid", "h_ratio", "float", "-", 2.0, "h / spacing, used when fluid.h is not given.",
       lo=1.0, hi=6.0),
     P("fluid", "particle_radius", "float", "m", AUTO,

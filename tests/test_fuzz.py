@@ -274,12 +274,16 @@ def test_a_key_with_a_line_break_gives_a_one_line_message(name):
         assert repr(inner)[1:-1] in str(e.value), str(e.value)
 
 
-@pytest.mark.parametrize("spacing", [1e-60, 1e-300])
-def test_a_tiny_spacing_is_a_scene_error(spacing):
+@pytest.mark.parametrize("key, value", [("spacing", 1e-60), ("spacing", 1e-300),
+                                        ("spacing", 2e298), ("spacing", 1e10), ("h", 1e200)])
+def test_a_tiny_or_huge_spacing_or_h_is_a_scene_error(key, value):
+    # 2e298 was an OverflowError traceback (h^9 in the kernel constants) before the range
+    # got its upper end; found by the mutated-scenes fuzz with ten times the examples
     t = small_scene(3)
-    t["fluid"]["spacing"] = spacing
-    with pytest.raises(SceneError):
+    t["fluid"][key] = value
+    with pytest.raises(SceneError) as e:
         parse_scene(toml_text(t), "<fuzz>")
+    assert "out of range" in str(e.value), str(e.value)
 
 
 def test_every_shipped_scene_loads_under_the_fuzz_checks():
