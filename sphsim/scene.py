@@ -310,6 +310,13 @@ def _resolve(sc: Scene) -> None:
         raise fail("[fluid] h", f"the smoothing radius h = {h:g} m is below the spacing {s:g} m: "
                    "particles would have no neighbours. Use h >= spacing (typically 2 to 2.5 x "
                    "the spacing: the shipped scenes use 2, the 2D Martin & Moyce column 2.5).")
+    hr_max = BY_NAME["fluid.h_ratio"].hi  # an explicit h obeys h_ratio's range too
+    if h > hr_max * s * (1 + 1e-12):
+        ball = (4 / 3 * math.pi if dim == 3 else math.pi) * (h / s) ** dim  # lattice points in h
+        raise fail("[fluid] h", f"the smoothing radius h = {h:g} m is {h / s:.4g} x the spacing "
+                   f"{s:g} m, more than {hr_max:g} x: each particle would have about {ball:.3g} "
+                   "neighbours. Scale fluid.h with the spacing, or leave it out and set "
+                   "fluid.h_ratio (typically 2 to 2.5).")
     v["fluid.h_ratio"] = h / s
     lattice = lattice_sum(dim, s, h, v["kernel.density"])
     if v["fluid.rest_density"] is None:

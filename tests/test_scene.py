@@ -150,6 +150,11 @@ BAD = {
     "set-index-of-single-block": (edit(block=None) + "[block]\nlo = [0.0, 0.0]\nhi = [0.2, 0.2]\n",
                                   ["block.0.lo=[0,0]"], ["--set block.0.lo", "must be written [[block]]"]),
     "set-h-below-spacing": (edit(), ["fluid.h=0.001"], ["[fluid] h", "below the spacing", "--set fluid.h=0.001"]),
+    # a fixed h with a much finer spacing: once a lattice sum over millions of points that
+    # hung (h/spacing = 400 took over a minute); now refused before any work
+    "set-spacing-far-below-h": (edit(**{"fluid.h": 0.4}), ["fluid.spacing=0.001"],
+                                ["[fluid] h", "400 x the spacing", "more than 6 x",
+                                 "--set fluid.spacing=0.001"]),
 }
 
 
