@@ -100,7 +100,7 @@ PARAMS: tuple[Param, ...] = (
       "rest_density * spacing^dim).", lo=0.0, lo_open=True),
     P("fluid", "h", "float", "m", AUTO,
       "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing; "
-      "at most 6 km, as spacing).", lo=1e-6, hi=6e3),
+      "1 to 6 x the spacing, as h_ratio; at most 6 km).", lo=1e-6, hi=6e3),
     P("fluid", "h_ratio", "float", "-", 2.0, "h / spacing, used when fluid.h is not given.",
       lo=1.0, hi=6.0),
     P("fluid", "particle_radius", "float", "m", AUTO,
