@@ -237,7 +237,11 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     writer.close("complete" if done else "interrupted",
                  "" if done else f"stopped by --max-steps at step {sim.steps}", sim)
     wall = time.perf_counter() - t0
-    if not quiet:
+    if not quiet and sim.steps == steps0 and done:
+        click.echo(f"done       nothing to run: {path} already reached t = {sim.time:.4g} s, the "
+                   f"scene's time.duration ({sim.frames} frames); to go on, resume with a longer "
+                   "one: --set time.duration=...", err=True)
+    elif not quiet:
         steps = sim.steps - steps0
         ms = 1000 * sim.wall_steps / max(steps, 1)
         click.echo(f"done       {steps} steps to t = {sim.time:.4g} s in {wall:.1f} s wall "

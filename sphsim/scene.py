@@ -83,7 +83,7 @@ def load_scene(path: str | Path | None = None, overrides: list[str] | None = Non
     if p.is_dir():
         raise SceneError(f"{p}: is a folder, not a scene file. Give the path of a .toml scene.")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is dropped
     except (OSError, UnicodeDecodeError) as e:
         raise SceneError(f"{p}: cannot be read ({e}). Give a readable UTF-8 TOML file.") from None
     return parse_scene(text, str(p), overrides or [])

@@ -173,6 +173,16 @@ def test_resume_after_max_steps_continues_bit_for_bit(complete_run, in_tmp, cli)
     assert text.count('<Grid Name="frame"') == len(want)
 
 
+def test_resume_of_a_complete_run_says_there_is_nothing_to_run(complete_run, in_tmp, cli):
+    _, scene, ref = complete_run
+    (in_tmp / "copy.h5").write_bytes(ref.read_bytes())
+    res = cli("run", str(scene), "--resume", "copy.h5")
+    assert res.exit_code == 0, res.output
+    assert "nothing to run: copy.h5 already reached" in res.stderr
+    assert "--set time.duration" in res.stderr
+    assert_same_frames(read_frames("copy.h5"), read_frames(ref))  # left as it was
+
+
 def test_resume_refuses_a_file_of_another_scene(complete_run, in_tmp, cli):
     _, scene, ref = complete_run
     (in_tmp / "copy.h5").write_bytes(ref.read_bytes())

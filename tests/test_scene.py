@@ -307,3 +307,12 @@ def test_scene_files_load_with_their_path_as_source(tmp_path):
     (tmp_path / "bad.toml").write_text(edit(**{"fluid.spacng": 1}))
     with pytest.raises(SceneError, match=f"^{tmp_path / 'bad.toml'}: "):
         load_scene(tmp_path / "bad.toml")
+
+
+def test_a_scene_saved_with_a_byte_order_mark_loads_as_without(tmp_path):
+    # Windows editors may start a UTF-8 file with a BOM; tomllib calls it a syntax error
+    plain = write_scene(tmp_path / "plain.toml", small_scene(2))
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    a, b = load_scene(plain), load_scene(bom)
+    assert b.text == a.text and b.resolved() == a.resolved()
