@@ -100,9 +100,10 @@ PARAMS: tuple[Param, ...] = (
       "rest_density * spacing^dim).", lo=0.0, lo_open=True),
     P("fluid", "h", "float", "m", AUTO,
       "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing; "
-      "1 to 6 x the spacing, as h_ratio; at most 6 km).", lo=1e-6, hi=6e3),
-    P("fluid", "h_ratio", "float", "-", 2.0, "h / spacing, used when fluid.h is not given.",
-      lo=1.0, hi=6.0),
+      "above 1 and at most 6 x the spacing, as h_ratio; at most 6 km).", lo=1e-6, hi=6e3),
+    P("fluid", "h_ratio", "float", "-", 2.0, "h / spacing, used when fluid.h is not given "
+      "(above 1: the kernels vanish at r = h, so at 1 the lattice has no neighbours).",
+      lo=1.0, hi=6.0, lo_open=True),
     P("fluid", "particle_radius", "float", "m", AUTO,
       "Radius to draw particles with (default spacing / 2); display only.", lo=0.0, lo_open=True),
     # kernel

@@ -306,9 +306,10 @@ def _resolve(sc: Scene) -> None:
     if v["fluid.h"] is None:
         v["fluid.h"] = v["fluid.h_ratio"] * s
     h = v["fluid.h"]
-    if h < s:
-        raise fail("[fluid] h", f"the smoothing radius h = {h:g} m is below the spacing {s:g} m: "
-                   "particles would have no neighbours. Use h >= spacing (typically 2 to 2.5 x "
+    if h <= s:  # the kernels vanish at r = h: at h = spacing the lattice has no neighbours
+        raise fail("[fluid] h", f"the smoothing radius h = {h:g} m is "
+                   f"{'below' if h < s else 'equal to'} the spacing {s:g} m: "
+                   "particles would have no neighbours. Use h > spacing (typically 2 to 2.5 x "
                    "the spacing: the shipped scenes use 2, the 2D Martin & Moyce column 2.5).")
     hr_max = BY_NAME["fluid.h_ratio"].hi  # an explicit h obeys h_ratio's range too
     if h > hr_max * s * (1 + 1e-12):

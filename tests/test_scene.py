@@ -91,9 +91,16 @@ BAD = {
     "not-finite": ("[fluid]\nspacing = nan\n" + edit(fluid=None), [],
                    ["[fluid] spacing", "must be finite"]),
     "h-ratio-below-one": (edit(**{"fluid.h_ratio": 0.8}), [],
-                          ["[fluid] h_ratio", "out of range", "at least 1"]),
+                          ["[fluid] h_ratio", "out of range", "above 1"]),
     "h-below-spacing": (edit(**{"fluid.h": 0.01}), [],
-                        ["[fluid] h", "below the spacing", "Use h >= spacing"]),
+                        ["[fluid] h", "below the spacing", "Use h > spacing"]),
+    # h = spacing: no lattice neighbour within h (the kernels vanish at r = h); with Morris
+    # viscosity this was a ZeroDivisionError traceback (its lattice factor is 0), found by
+    # running random valid scenes
+    "h-ratio-one": (edit(**{"fluid.h_ratio": 1.0}), [],
+                    ["[fluid] h_ratio", "out of range", "above 1"]),
+    "h-equal-to-spacing": (edit(**{"fluid.h": 0.02}), [],
+                           ["[fluid] h", "equal to the spacing", "Use h > spacing"]),
     "missing-required": (edit(**{"domain.hi": None}), [],
                          ["[domain] hi", "missing", "add `hi = ...`"]),
     "missing-duration": (edit(**{"time.duration": None}), [],
