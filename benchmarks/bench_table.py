@@ -74,13 +74,13 @@ def speed_markdown(doc: dict) -> str:
                      f"{f['n_min']:,}..{f['n_max']:,} particles{up}.")
     # other processes' CPU use just before the timings (busy_before, since 2026-12-21); older
     # files have only the load average, which also counts the bench's own compile
-    load = m.get("busy_before", m.get("load_before"))
+    others = m.get("busy_before", m.get("load_before"))
     what = ("other processes kept {:.1f} of {} cores busy just before the timings"
             if "busy_before" in m else "the load average was {:.1f} on {} cores before this run")
-    busy = [r["threads"] for r in rows if load is not None and r["threads"] > 1
-            and load + r["threads"] > m.get("cores_usable", m["cores"]) + 0.5]
+    busy = [r["threads"] for r in rows if others is not None and r["threads"] > 1
+            and others + r["threads"] > m.get("cores_usable", m["cores"]) + 0.5]
     if busy:
-        lines.append("Warning: " + what.format(load, m.get("cores_usable", m["cores"]))
+        lines.append("Warning: " + what.format(others, m.get("cores_usable", m["cores"]))
                      + f"; the {max(busy)}-thread timings are inflated by other processes (each "
                      "parallel pass waits for a descheduled thread).")
     jit = doc.get("jit", {})

@@ -14,8 +14,15 @@ from . import __version__
 from .errors import InputError, OutputError, SphsimError, UnstableError
 
 
-def fail(e: SphsimError) -> None:
+def fail(e: SphsimError, hard: bool = False) -> None:
+    """One line on stderr and the error's exit status; hard: leave without the
+    interpreter's clean-up (os._exit, after flushing), for a run whose HDF5 file could
+    not be closed, as HDF5's own clean-up at exit then crashes (run)."""
     click.echo(f"sphsim: error: {e}", err=True)
+    if hard:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(e.exit_code)
     sys.exit(e.exit_code)
 
 
@@ -222,14 +229,8 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     except OutputError as e:
         prog.close()
         writer.close()
-        if writer.close_failed:
-            # HDF5 could not close the file (the disk is full) and would crash in its own
-            # clean-up at exit: report, then leave without it (what was flushed stays)
-            click.echo(f"sphsim: error: {e}", err=True)
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(e.exit_code)
-        raise
+        # HDF5 could not close the file (the disk is full): what was flushed stays
+        fail(e, hard=writer.close_failed)
     finally:
         signal.signal(signal.SIGTERM, old)
     prog.close()
