@@ -127,8 +127,36 @@ class Progress:
             self.bar.close()
 
 
-def _sigterm(*_):
-    raise KeyboardInterrupt
+class StopRequest:
+    """SIGINT and SIGTERM during a run: the first one is only noted, and the run stops at the
+    end of the step it arrives in (check(), called after every step), so the stop never lands
+    inside a library's clean-up, where Python ignores the exception (a SIGTERM raised in a
+    weakref callback was lost and the run went on to the end); a second one stops at once.
+    Simulation.run calls check() after every step (its poll)."""
+
+    def __init__(self):
+        self.signal = None
+        self.old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # (a background job ignores SIGINT)
+                self.old[sig] = signal.signal(sig, self._note)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self.old.items():
+            signal.signal(sig, old)
+        return False
+
+    def _note(self, sig, frame):
+        if self.signal is not None:
+            raise KeyboardInterrupt
+        self.signal = sig
+
+    def check(self) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt
 
 
 class LazyGroup(click.Group):
@@ -207,12 +235,13 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     writer = Writer.resume(path, sim) if resume else Writer.create(path, sim, overwrite)
     if resume and not quiet:
         click.echo(f"resume     from t = {sim.time:.6g} s, step {sim.steps}, frame {sim.frames}", err=True)
-    old = signal.signal(signal.SIGTERM, _sigterm)
     prog = Progress(sim, quiet)
     t0 = time.perf_counter()
     steps0 = sim.steps
+    stop = StopRequest()
     try:
-        sim.run(writer, progress=prog, max_steps=max_steps)
+        with stop:
+            sim.run(writer, progress=prog, max_steps=max_steps, poll=stop.check)
     except UnstableError as e:
         prog.close()
         writer.close("unstable", str(e), sim)
@@ -231,8 +260,6 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
         writer.close()
         # HDF5 could not close the file (the disk is full): what was flushed stays
         fail(e, hard=writer.close_failed)
-    finally:
-        signal.signal(signal.SIGTERM, old)
     prog.close()
     done = sim.time >= sc["time.duration"] * (1 - 1e-12)
     writer.close("complete" if done else "interrupted",

@@ -32,8 +32,8 @@ from .grid import (NCOLOUR, chunk_tasks, finished_range, min_image, mirror_point
                    walls_of, written_range)
 from .jit import inline, jit, pjit
 from .kernels import lap_visc
-from .simd import (ACC_SLOTS, PACK, force8_3d, force8_3d_free, force8_3d_noslip, force8_3d_visc,
-                   force8_3d_visc_free, force8_3d_visc_noslip)
+from . import simd
+from .simd import ACC_SLOTS, PACK
 
 
 PACK_WIDTH = PACK  # x, y, (z,) vx, vy, (vz,) p, 1/rho, rho: 8 in 3D (one 32-byte row in float32)
@@ -82,10 +82,11 @@ def grad_over_r(r, kc, kind):
 @jit
 def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rhoi, rinvi, pi,
                   wx, wy, wz, nbr, pk, prm, acc, lx, ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
-                  MUELLER, MORRIS, GRADK, MORRISK):
+                  VARIATIONAL, ARTIFICIAL, MUELLER, MORRIS, GRADK, MORRISK):
     """The acceleration of particle i from the entries a:b of its row (nbr[base:], base =
     off[i]); with SCATTER each pair's term is also subtracted from acc[j] (every term is
-    antisymmetric in i, j, so a pair is computed once). Mirror code only in the ghost
+    antisymmetric in i, j, so a pair is computed once). pi: i's pressure term, as in its
+    packed row (grid.pack_row: p / rho^2 with VARIATIONAL, else p). Mirror code only in the ghost
     segment (GHOSTS; like the other choices, a constant at each call site). pk and acc
     are the flat views of the packed rows and the acceleration rows: j's row starts at
     j PACK_WIDTH and j acc_width(DIM), widths known when the pass is compiled (numba's
@@ -100,6 +101,9 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
     tiny2 = prm[L.TINY2]
     cl = prm[L.CL]
     one = prm[L.ONE]
+    ava = prm[L.AVA]
+    avb = prm[L.AVB]
+    aveta2 = prm[L.AVETA2]
     kc = grad_constants(prm)
     SP, SRINV, SRHO = 2 * DIM, 2 * DIM + 1, 2 * DIM + 2  # slots of pk (grid.pack_row)
     ax = z
@@ -138,10 +142,23 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
         ty = z
         tz = z
         if PRESSURE:
-            f = m * (pi + pk[q + np.uint64(SP)]) * inv * grad_over_r(r, kc, GRADK)
+            # pi and pk's slot: p / rho^2 (variational), or p (then over rho_i rho_j)
+            if VARIATIONAL:
+                f = m * (pi + pk[q + np.uint64(SP)]) * grad_over_r(r, kc, GRADK)
+            else:
+                f = m * (pi + pk[q + np.uint64(SP)]) * inv * grad_over_r(r, kc, GRADK)
             tx += f * dx
             ty += f * dy
             tz += f * dz
+        if ARTIFICIAL:  # Monaghan 1992, between approaching particles only
+            vr = (vxi - vxj) * dx + (vyi - vyj) * dy + (vzi - vzj) * dz
+            if vr < z:
+                mu = vr / (r * r + aveta2)
+                f = m * (avb * mu - ava) * mu * (rinvi + pk[q + np.uint64(SRINV)]) * grad_over_r(
+                    r, kc, GRADK)
+                tx += f * dx
+                ty += f * dy
+                tz += f * dz
         if MUELLER:
             f = eps * m * inv * lap_visc(r, h, cl)
             tx += f * (vxj - vxi)
@@ -170,51 +187,25 @@ def force_segment(i, base, a, b, GHOSTS, SCATTER, xi, yi, zi, vxi, vyi, vzi, rho
 
 @jit
 def force8_constants(prm):
-    """The numbers the vector force block takes, read from prm once per segment."""
+    """The numbers the vector force block takes (simd.FORCE8_CONSTANTS), read from prm once
+    per segment."""
     return (prm[L.MASS], prm[L.EPS], prm[L.H], prm[L.CL], prm[L.IH], prm[L.ONE], prm[L.GW4],
-            prm[L.TINY], prm[L.TINY2])
+            prm[L.TINY], prm[L.TINY2], prm[L.AVA], prm[L.AVB], prm[L.AVETA2])
 
 
 @inline
-def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm,
-                   MUELLER):
-    """force_segment's real entries 0:b of a row in 3D with Wendland C2's gradient, each
-    pair once, eight entries at a time (simd.force8_3d[_visc], one call for the whole
-    segment: the same terms, summed lane by lane over the blocks, then over the lanes as
-    a fixed tree; pk and acc flat, as there)."""
+def force8_segment(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm, walls,
+                   TERMS):
+    """force_segment's entries base .. base + b - 1 of a row in 3D with Wendland C2's
+    gradient, eight entries at a time (simd.force8_3d, one call for the whole segment: the
+    same terms, summed lane by lane over the blocks, then over the lanes as a fixed tree; pk
+    and acc flat, as there). TERMS: simd.force8_terms' literal (the real entries, each pair
+    once, or with "free" / "noslip" the wall ghosts across walls = (wx, wy, wz))."""
     z = prm[L.ZERO]
     if b == 0:  # (the intrinsic runs at least one block)
         return z, z, z
-    m, eps, h, cl, ih, one, gw4, tiny, tiny2 = force8_constants(prm)
-    if MUELLER:
-        return force8_3d_visc(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi,
-                              vyi, vzi, pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2,
-                              L.JMASK)
-    return force8_3d(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi, vyi, vzi,
-                     pi, rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK)
-
-
-@inline
-def force8_ghosts(i, base, b, xi, yi, zi, vxi, vyi, vzi, rinvi, pi, nbr, pk, acc, prm, wx, wy,
-                  wz, MUELLER, NOSLIP):
-    """force_segment's ghost entries (GHOSTS, no scatter) in force8_segment's form
-    (simd.force8_3d[_visc]_{free,noslip}): entries base .. base + b - 1, b >= 1."""
-    m, eps, h, cl, ih, one, gw4, tiny, tiny2 = force8_constants(prm)
-    at = np.uint64(base)
-    cnt = np.uint64(b)
-    if MUELLER:
-        if NOSLIP:
-            return force8_3d_visc_noslip(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi,
-                                         rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2,
-                                         L.JMASK, wx, wy, wz)
-        return force8_3d_visc_free(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi,
-                                   rinvi, m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK,
-                                   wx, wy, wz)
-    if NOSLIP:
-        return force8_3d_noslip(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi,
-                                m, eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK, wx, wy, wz)
-    return force8_3d_free(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m,
-                          eps, h, cl, ih, one, gw4, tiny, tiny2, L.JMASK, wx, wy, wz)
+    return simd.force8_3d(pk, acc, nbr, np.uint64(base), np.uint64(b), i, xi, yi, zi, vxi, vyi,
+                          vzi, pi, rinvi, force8_constants(prm), walls, L.JMASK, TERMS)
 
 
 def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate: bool,
@@ -240,12 +231,18 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     # 0 spiky, 1 spiky_paper, 2/3/4 the gradient of the density kernel (poly6/paper16/wendland)
     GRADK = ch.gradient_kernel if ch.gradient_kernel < 2 else 2 + ch.density_kernel
     MORRISK = 0 if GRADK == 1 else GRADK  # Morris needs a true gradient: spiky for spiky_paper
-    SRINV = 2 * DIM + 1  # the 1 / rho slot of pk (grid.pack_row)
+    SP, SRINV = 2 * DIM, 2 * DIM + 1  # the pressure and 1 / rho slots of pk (grid.pack_row)
+    VARIATIONAL = ch.variational
     NC = NCOLOUR if HALF else 1  # with periodic axes: one colour, no pair written twice
     # the real neighbours (each pair once) and the wall ghosts eight at a time
     # (simd.force8_3d*): 3D, Wendland C2's gradient, pressure with or without Mueller's
     # viscosity (vector=False: the scalar loop for them too, for the tests)
     V8 = vector and DIM == 3 and HALF and PRESSURE and GRADK == 4 and not MORRIS
+    ARTIFICIAL = viscosity and ch.artificial
+    # the vector blocks' terms (simd.force8_terms), literals fixed here
+    REAL8 = " ".join(w for w, on in (("var", VARIATIONAL), ("mueller", MUELLER),
+                                      ("av", ARTIFICIAL)) if on)
+    GHOST8 = REAL8 + (" noslip" if NOSLIP else " free")
 
     @pjit
     def force_pass(pos, vel, rho, prs, pk, n, nbr, off, nn, nr, ng, prm, acc, ref, plan, tmax):
@@ -281,30 +278,32 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
                         vzi = vel[2, i] if DIM == 3 else z
                         if V8:
                             ax, ay, az = force8_segment(i, off[i], nn[i], xi, yi, zi, vxi, vyi,
-                                                        vzi, pk[i, SRINV], prs[i], nbr, pkf,
-                                                        accf, prm, MUELLER)
+                                                        vzi, pk[i, SRINV], pk[i, SP], nbr, pkf,
+                                                        accf, prm, (z, z, z), REAL8)
                         else:
                             ax, ay, az = force_segment(i, off[i], 0, nn[i], False, HALF, xi, yi,
                                                        zi, vxi, vyi, vzi, rho[i], pk[i, SRINV],
-                                                       prs[i], z, z, z, nbr, pkf, prm, accf, lx,
+                                                       pk[i, SP], z, z, z, nbr, pkf, prm, accf, lx,
                                                        ly, lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
-                                                       MUELLER, MORRIS, GRADK, MORRISK)
+                                                       VARIATIONAL, ARTIFICIAL, MUELLER, MORRIS,
+                                                       GRADK, MORRISK)
                         if MIRROR and ng[i] > 0:
                             # the walls chosen at the list build, as the density passes
                             wx, wy, wz = walls_of(ref[0, i], ref[1, i], ref[DIM - 1, i], prm,
                                                   DIM, P0, P1, P2)
                             if V8:
-                                gx, gy, gz = force8_ghosts(i, off[i] + nr[i], ng[i], xi, yi, zi,
-                                                           vxi, vyi, vzi, pk[i, SRINV], prs[i],
-                                                           nbr, pkf, accf, prm, wx, wy, wz,
-                                                           MUELLER, NOSLIP)
+                                gx, gy, gz = force8_segment(i, off[i] + nr[i], ng[i], xi, yi,
+                                                            zi, vxi, vyi, vzi, pk[i, SRINV],
+                                                            pk[i, SP], nbr, pkf, accf, prm,
+                                                            (wx, wy, wz), GHOST8)
                             else:
                                 gx, gy, gz = force_segment(i, off[i], nr[i], nr[i] + ng[i], True,
                                                            False, xi, yi, zi, vxi, vyi, vzi,
-                                                           rho[i], pk[i, SRINV], prs[i], wx, wy,
-                                                           wz, nbr, pkf, prm, accf, lx, ly, lz,
-                                                           DIM, P0, P1, P2, NOSLIP, PRESSURE,
-                                                           MUELLER, MORRIS, GRADK, MORRISK)
+                                                           rho[i], pk[i, SRINV], pk[i, SP], wx,
+                                                           wy, wz, nbr, pkf, prm, accf, lx, ly,
+                                                           lz, DIM, P0, P1, P2, NOSLIP, PRESSURE,
+                                                           VARIATIONAL, ARTIFICIAL, MUELLER,
+                                                           MORRIS, GRADK, MORRISK)
                             ax += gx
                             ay += gy
                             az += gz
@@ -339,12 +338,23 @@ def build_force_pass(ch: L.Choices, pressure: bool, viscosity: bool, accumulate:
     return force_pass
 
 
-@pjit
-def pack_pressure(prs, n, pk, dim):
-    """The pressure slot of the packed rows (grid.pack_row), for the phased step, whose
-    density pass runs before the equation of state."""
-    for i in prange(n):
-        pk[i, 2 * dim] = prs[i]
+def build_pack_pressure(ch: L.Choices):
+    """The pressure slot of the packed rows (grid.pack_row: p / rho^2 with
+    forces.pressure = "variational", else p), for the phased step, whose density pass
+    runs before the equation of state."""
+    DIM = ch.dim
+    VARIATIONAL = ch.variational
+
+    @pjit
+    def pack_pressure(prs, n, pk):
+        for i in prange(n):
+            if VARIATIONAL:
+                ri = pk[i, 2 * DIM + 1]  # 1 / rho
+                pk[i, 2 * DIM] = prs[i] * ri * ri
+            else:
+                pk[i, 2 * DIM] = prs[i]
+
+    return pack_pressure
 
 
 @jit

@@ -160,9 +160,10 @@ def kern(r2, kc, paper16):
 
 @jit
 def pack_row(pk, i, x, y, z, vel, p, ri, r, DIM):
-    """pk[i] = (position, velocity, pressure, 1/rho[, rho in 2D]): what the force pass
+    """pk[i] = (position, velocity, pressure term, 1/rho[, rho in 2D]): what the force pass
     reads of a neighbour, in one row (one cache line in float32 3D; separate arrays cost
-    eight lines). forces.PACK_WIDTH slots."""
+    eight lines). forces.PACK_WIDTH slots. The pressure term is p / rho^2 with
+    forces.pressure = "variational", else p (forces.force_segment)."""
     pk[i, 0] = x
     pk[i, 1] = y
     if DIM == 3:
@@ -809,6 +810,7 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
     EOS = with_eos
     TAIT = ch.eos == L.EOS_TAIT
     CLAMP = ch.clamp
+    VARIATIONAL = ch.variational
     HALF = L.half_pairs(ch)
     NC = NCOLOUR if HALF else 1
     V8 = vector and L.vector_density(ch)
@@ -876,11 +878,14 @@ def build_list_density_pass(ch: L.Choices, with_eos: bool, vector: bool = True):
                     for i in range(np.uint64(a), np.uint64(b)):
                         r = mc * rho[i]
                         rho[i] = r
+                        ri = prm[L.ONE] / r
                         p = z
                         if EOS:
                             p = pressure(r, prm, TAIT, CLAMP)
                             prs[i] = p
+                            if VARIATIONAL:  # the force pass reads p / rho^2 (forces.py)
+                                p = p * ri * ri
                         pack_row(pk, i, pos[0, i], pos[1, i], pos[2, i] if DIM == 3 else z,
-                                 vel, p, prm[L.ONE] / r, r, DIM)
+                                 vel, p, ri, r, DIM)
 
     return list_density_pass

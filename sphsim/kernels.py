@@ -129,6 +129,18 @@ def grad_magnitude(dim: int, h: float, r, density: str, gradient: str):
     return 6.0 * c["poly6"] * r * (h * h - r * r) ** 2
 
 
+def lattice_neighbour_offsets(dim: int, spacing: float, h: float):
+    """The offsets x (k, dim) [m] and distances r (k,) of a square/cubic lattice point's
+    neighbours closer than h (itself excluded)."""
+    m = int(math.ceil(h / spacing))
+    ax = np.arange(-m, m + 1) * spacing
+    g = np.meshgrid(*([ax] * dim), indexing="ij")
+    x = np.stack([a.ravel() for a in g], 1)
+    r = np.sqrt((x * x).sum(1))
+    keep = (r > 0) & (r < h)
+    return x[keep], r[keep]
+
+
 def morris_lattice_factor(dim: int, spacing: float, h: float, density: str = "wendland",
                           gradient: str = "density") -> float:
     """K = sum_j V y_j^2 |grad W|(r_j) r_j / (r_j^2 + 0.01 h^2) over a resting square/cubic
@@ -137,18 +149,24 @@ def morris_lattice_factor(dim: int, spacing: float, h: float, density: str = "we
     in 2D). The solver divides nu by K, as the particle mass is chosen so the lattice
     sits at the rest density: the viscosity is then exactly nu on the lattice, and the
     start-up Poiseuille flow converges to the analytic solution (docs/validation.md)."""
-    import numpy as np
-
-    m = int(math.ceil(h / spacing))
-    ax = np.arange(-m, m + 1) * spacing
-    g = np.meshgrid(*([ax] * dim), indexing="ij")
-    x = np.stack([a.ravel() for a in g], 1)
-    r = np.sqrt((x * x).sum(1))
-    keep = (r > 0) & (r < h)
-    x, r = x[keep], r[keep]
+    x, r = lattice_neighbour_offsets(dim, spacing, h)
     V = 1.0 / lattice_sum(dim, spacing, h, density)
     G = grad_magnitude(dim, h, r, density, "spiky" if gradient == "spiky_paper" else gradient)
     return float(np.sum(V * x[:, 1] ** 2 * G * r / (r * r + 0.01 * h * h)))
+
+
+def gradient_lattice_factor(dim: int, spacing: float, h: float, density: str = "wendland",
+                            gradient: str = "density") -> float:
+    """G = -sum_j V y_j (grad_i W)_y(r_j) over a resting square/cubic lattice (V = 1 /
+    lattice_sum, itself excluded): the discrete pressure gradient of a linear pressure field
+    there is G times the true one (G -> 1 in the continuum limit; at h = 2 spacings G is
+    0.94 in 2D and 0.95 in 3D with Wendland C2), so a resting column would need a pressure
+    1/G times the hydrostatic one. The solver divides the pressure-gradient kernel by G
+    (kernel.normalise), as it divides the Morris viscosity by its lattice factor."""
+    x, r = lattice_neighbour_offsets(dim, spacing, h)
+    V = 1.0 / lattice_sum(dim, spacing, h, density)
+    G = grad_magnitude(dim, h, r, density, gradient)
+    return float(np.sum(V * x[:, 1] ** 2 * G / r))
 
 
 def paper16_integral(dim: int, h: float, n: int = 20000) -> float:

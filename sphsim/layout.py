@@ -45,7 +45,8 @@ IH = 31  # 1 / h
 # constants in the solver's precision: in numba a float32 times a Python number
 # (2 * x, x * 0) is a float64, which made float32 scenes compute in float64
 ZERO, ONE, FOUR, TINY, TINY2, GW4, GP6, P08, INF, G64, P03 = range(32, 43)
-NPRM = 43
+AVA, AVB, AVETA2 = 43, 44, 45  # artificial viscosity: alpha c h / 2, beta h^2 / 2, 0.01 h^2
+NPRM = 46
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -62,6 +63,8 @@ class Choices(NamedTuple):
     gradient_kernel: int  # index into kernels.GRADIENT_KERNELS
     eos: int
     clamp: bool
+    variational: bool  # forces.pressure: p_i/rho_i^2 + p_j/rho_j^2 (else (p_i + p_j)/(rho_i rho_j))
+    artificial: bool  # Monaghan's artificial viscosity (viscosity.alpha or beta > 0)
     visc: int
     mirror: bool  # ghost particles across walls
     noslip: bool
@@ -94,6 +97,8 @@ def choices_from_scene(sc: Scene) -> Choices:
         gradient_kernel=kernels.GRADIENT_KERNELS.index(sc["kernel.gradient"]),
         eos=(EOS_LINEAR, EOS_TAIT)[("linear", "tait").index(sc["eos.model"])],
         clamp=bool(sc["eos.clamp_negative"]),
+        variational=sc["forces.pressure"] == "variational",
+        artificial=sc["viscosity.alpha"] > 0 or sc["viscosity.beta"] > 0,
         visc=("none", "mueller", "morris").index(sc["viscosity.model"]),
         mirror=sc["domain.walls"] == "mirror" and not all(per[:dim]),
         noslip=sc["domain.slip"] == "no",
@@ -139,4 +144,17 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
     prm[GW4] = 20 * prm[CW] / (h * h)  # Wendland C2: |grad W| / r = GW4 (1 - q)^3
     prm[GP6] = 6 * prm[CW]  # poly6: |grad W| / r = GP6 (h^2 - r^2)^2
     prm[G64], prm[P03] = 6.4 * prm[CW], 0.3  # paper16: |grad W| = G64 (r^2)^0.3 (h^1.6 - r^1.6)^3
+    # Monaghan's Pi_ij = (-alpha c mu + beta mu^2) / rho_ij, mu = h v.r / (r^2 + 0.01 h^2),
+    # 1 / rho_ij the mean of 1 / rho_i and 1 / rho_j (forces.force_segment)
+    prm[AVA] = 0.5 * sc["viscosity.alpha"] * cs * h
+    prm[AVB] = 0.5 * sc["viscosity.beta"] * h * h
+    prm[AVETA2] = 0.01 * h * h
+    if sc["kernel.normalise"]:
+        # the pressure gradient divided by its lattice factor (kernels.gradient_lattice_factor);
+        # the Morris term, which uses the same gradient constants, keeps its own normalisation
+        gf = kernels.gradient_lattice_factor(dim, sc["fluid.spacing"], h, sc["kernel.density"],
+                                             sc["kernel.gradient"])
+        for k in (GW4, GP6, G64, CG):
+            prm[k] /= gf
+        prm[NU] *= gf
     return prm.astype(dtype)

@@ -251,12 +251,21 @@ def table_errors(sim_values, ref_values, prefix: str) -> dict:
 
 
 def eos_of(scene) -> dict:
-    """The equation-of-state constants of a scene, for internal_energy."""
+    """The equation-of-state constants of a scene, for internal_energy. scale: the factor
+    of the pressure force over the variational one (1 / the gradient's lattice factor with
+    kernel.normalise), which the elastic energy the forces conserve carries too."""
+    from .kernels import gradient_lattice_factor
+
     rho0 = scene["fluid.rest_density"]
     c = scene["eos.sound_speed"]
     gamma = scene["eos.gamma"]
+    scale = 1.0
+    if scene["kernel.normalise"]:
+        scale = 1.0 / gradient_lattice_factor(scene.dim, scene["fluid.spacing"], scene["fluid.h"],
+                                               scene["kernel.density"], scene["kernel.gradient"])
     return dict(model=scene["eos.model"], rho0=rho0, k=scene["eos.k"] or c * c,
-                B=rho0 * c * c / gamma, gamma=gamma, clamp=bool(scene["eos.clamp_negative"]))
+                B=rho0 * c * c / gamma, gamma=gamma, clamp=bool(scene["eos.clamp_negative"]),
+                scale=scale)
 
 
 def internal_energy(rho, mass: float, eos: dict) -> float:
@@ -266,7 +275,7 @@ def internal_energy(rho, mass: float, eos: dict) -> float:
     work done compressing a unit mass from rest density): for the linear EOS
     e = k (ln(rho/rho0) + rho0/rho - 1); for Tait e = B ((rho^(g-1)/rho0^g -
     1/rho0)/(g-1) + 1/rho - 1/rho0). With clamp_negative, p = 0 below rho0,
-    so e = 0 there.
+    so e = 0 there. Times eos["scale"] (eos_of), when given.
     """
     rho = np.asarray(rho, float)
     rho0 = eos["rho0"]
@@ -278,7 +287,7 @@ def internal_energy(rho, mass: float, eos: dict) -> float:
     else:
         gm = eos["gamma"]
         e = eos["B"] * ((rho ** (gm - 1) / rho0**gm - 1 / rho0) / (gm - 1) + 1 / rho - 1 / rho0)
-    return float(mass * e.sum())
+    return float(mass * eos.get("scale", 1.0) * e.sum())
 
 
 def energy(pos, vel, rho, mass: float, g, floor, eos: dict | None = None) -> dict:
@@ -342,6 +351,7 @@ class Recorder:
         self.snaps = {k: np.full(self.snap_times.size, np.nan) for k in self.snap_fns}
         self.snap_k = 0
         self.t, self.E, self.KE, self.P, self.vmax = [], [], [], [], []
+        self.hooks: list = []  # more callbacks, called every step (TimeMean)
         self.spent = 0.0
 
     def sample(self, sim) -> None:
@@ -363,6 +373,8 @@ class Recorder:
             for k, fn in self.snap_fns.items():
                 self.snaps[k][self.snap_k] = fn(sim)
             self.snap_k += 1
+        for hook in self.hooks:
+            hook(sim)
         self.spent += time.perf_counter() - t0
 
     def conservation(self, e_ref: float, p_ref: float) -> dict:
@@ -377,6 +389,35 @@ class Recorder:
                     energy_change=float((E[-1] - E[0]) / e_ref),
                     ke_max_growth=float((KE - KE[0]).max() / e_ref),
                     momentum_drift=float(np.sqrt(((P - P[0]) ** 2).sum(1)).max() / p_ref))
+
+
+#: Fraction of a tank run (its end) over which particle pressures are averaged (tank_metrics).
+PRESSURE_WINDOW = 0.25
+
+
+class TimeMean:
+    """Per-particle time means of some fields over the steps from scene time `start` on,
+    matched by particle id (the solver reorders the particles). A progress callback
+    (Recorder.hooks); the particle count must stay fixed."""
+
+    def __init__(self, fields, start: float):
+        self.fields, self.start = tuple(fields), start
+        self.sums: dict = {f: None for f in self.fields}
+        self.samples = 0
+
+    def __call__(self, sim) -> None:
+        if sim.time < self.start:
+            return
+        order = np.argsort(sim.field("id"), kind="stable")
+        for f in self.fields:
+            v = np.asarray(sim.field(f), float)[order]
+            self.sums[f] = v if self.sums[f] is None else self.sums[f] + v
+        self.samples += 1
+
+    def values(self, name: str, ids) -> np.ndarray:
+        """The mean of `name` for the particles `ids`, in their order."""
+        ids = np.asarray(ids)
+        return (self.sums[name] / max(self.samples, 1))[np.argsort(np.argsort(ids, kind="stable"))]
 
 
 def timed_run(sim, recorder=None) -> dict:
@@ -485,9 +526,17 @@ def tank_metrics(sc) -> dict:
     rec = Recorder(sim, every=sc["time.duration"] / 400)
     e_ref = energy(pos0, np.zeros_like(pos0), None, sc["fluid.mass"], sc["gravity.g"],
                    sc["domain.lo"])["potential"]
+    mean = TimeMean(("pressure",), start=(1 - PRESSURE_WINDOW) * sc["time.duration"])
+    rec.hooks.append(mean)
     out = timed_run(sim, rec)
     pos = np.asarray(sim.field("position"), float)
-    out.update(hydrostatic_pressure_error(pos, sim.field("pressure"), rho0, g, top, H, ax, floor))
+    # the pressure averaged over the last PRESSURE_WINDOW of the run, particle by particle:
+    # the column rings (acoustic waves of a few mm/s carry pressures of several % of rho g H),
+    # and a gauge reads the mean
+    p_mean = (mean.values("pressure", sim.field("id")) if mean.samples else
+              np.asarray(sim.field("pressure")))
+    out.update(hydrostatic_pressure_error(pos, p_mean, rho0, g, top, H, ax, floor))
+    out["pressure_samples"] = float(mean.samples)
     out.update(density_error(sim.field("density"), pos, rho0, top, h, ax, floor))
     per = [(sc["domain.hi"][a] - sc["domain.lo"][a]) if sc["domain.periodic"][a] else 0.0
            for a in range(sc.dim)]

@@ -60,7 +60,7 @@ P = Param
 FIELDS = ("position", "velocity", "density", "pressure", "id")
 
 # Tables that appear once ([table]) and tables that repeat ([[table]]).
-SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "viscosity",
+SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "forces", "viscosity",
                  "time", "output", "watch")
 ARRAY_TABLES = ("block", "emitter", "obstacle")
 
@@ -119,6 +119,12 @@ PARAMS: tuple[Param, ...] = (
       "grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), which with poly6 densities creates energy in "
       "violent flows and is unstable at h_ratio >= 2.5; or 'spiky_paper', the paper's eq. 15 "
       "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
+    P("kernel", "normalise", "bool", "-", True,
+      "Divide the pressure-gradient kernel by its sum over the resting lattice, "
+      "G = -sum_j V y_j dW/dy (0.94 in 2D and 0.95 in 3D at h = 2 spacings with Wendland C2; "
+      "1 in the continuum limit): the discrete pressure gradient is then exact on the lattice, "
+      "and a resting column holds the hydrostatic pressure (docs/validation.md), as the "
+      "Morris viscosity is normalised on it. false: the kernel as written (the paper's)."),
     P("kernel", "skin", "float", "-", 0.15,
       "Verlet skin, as a fraction of h: the neighbour list holds the pairs closer than "
       "(1 + skin) h and is rebuilt (grid, sort, search) only once two particles may have "
@@ -138,8 +144,18 @@ PARAMS: tuple[Param, ...] = (
       "Speed of sound c (Tait), default 10 * sqrt(2 |g| H) with H the fluid height.",
       lo=0.0, lo_open=True),
     P("eos", "gamma", "float", "-", 7.0, "Tait exponent.", lo=1.0, hi=10.0),
-    P("eos", "clamp_negative", "bool", "-", False,
-      "Clamp negative pressure to zero (removes tensile clumping at free surfaces)."),
+    P("eos", "clamp_negative", "bool", "-", True,
+      "Clamp negative pressure to zero. The summed density of a free-surface particle is "
+      "0.7-0.75 rho0 (its kernel is cut off), so without the clamp the surface is under a "
+      "large tension and a fluid at rest tears itself apart (docs/stability.md); false "
+      "only for a fluid without a free surface."),
+    # forces
+    P("forces", "pressure", "str", "-", "variational",
+      "Form of the pressure force: 'variational', a_i = -sum_j m (p_i/rho_i^2 + p_j/rho_j^2) "
+      "grad W_ij, the gradient of the elastic energy with summed densities, so it conserves "
+      "energy (Monaghan 1992; Price 2012); or 'sum', -sum_j m (p_i + p_j)/(rho_i rho_j) grad "
+      "W_ij (sphsim 0.1's form; with the paper's k halved, the paper's eq. 13), which creates "
+      "energy in sloshing flows (docs/stability.md).", choices=("variational", "sum")),
     # viscosity
     P("viscosity", "model", "str", "-", "none",
       "Viscosity: 'none'; 'mueller', the paper's eqs. 17-18 with the viscosity Laplacian, "
@@ -149,8 +165,26 @@ PARAMS: tuple[Param, ...] = (
       "Coefficient epsilon of the 'mueller' viscosity (a dynamic viscosity; see docs/physics.md "
       "for its mapping to nu).", lo=0.0),
     P("viscosity", "nu", "float", "m^2/s", 0.0, "Kinematic viscosity of the 'morris' model.", lo=0.0),
+    P("viscosity", "alpha", "float", "-", 0.1,
+      "Artificial viscosity (Monaghan 1992), added to any model: a_i += -sum_j m Pi_ij grad W_ij "
+      "between approaching particles (v_ij . r_ij < 0), Pi_ij = (-alpha c mu_ij + beta "
+      "mu_ij^2) / rho_ij, mu_ij = h v_ij . r_ij / (r_ij^2 + 0.01 h^2). The standard "
+      "dissipation of weakly compressible SPH: it damps the acoustic noise and the slow "
+      "instability of a resting free surface (docs/stability.md); 0.01-0.1 for free-surface "
+      "flows. 0 (with beta 0) leaves the term out of the compiled step.", lo=0.0, hi=10.0),
+    P("viscosity", "beta", "float", "-", 0.0,
+      "Quadratic coefficient of the artificial viscosity (for shocks; usually 0, or 2 alpha "
+      "in gas dynamics). With beta > 0 the sound limit of the time step counts 1.2 beta "
+      "|v|max too.", lo=0.0, hi=10.0),
     # time
     P("time", "duration", "float", "s", REQUIRED, "Scene time to simulate.", lo=0.0, lo_open=True),
+    P("time", "settle", "float", "s", 0.0,
+      "Scene time to settle the start before t = 0: steps with the velocities damped (x 0.98 "
+      "after each), so fluid at rest in its container finds the particles' own equilibrium "
+      "and then stays at rest (without it the free-surface layers of a resting tank move by "
+      "mm/s for seconds; docs/stability.md). Only for fluid that is at rest in its "
+      "container: a column meant to collapse collapses while settling. Emitters wait.",
+      lo=0.0, hi=1e3),
     P("time", "dt", "float", "s", 0.0,
       "Fixed time step; 0 means adaptive (CFL) stepping.", lo=0.0),
     P("time", "cfl", "float", "-", 0.25,
@@ -190,6 +224,11 @@ PARAMS: tuple[Param, ...] = (
     P("block", "jitter", "float", "-", 0.0,
       "Random displacement of each particle, as a fraction of the spacing.", lo=0.0, hi=0.5),
     P("block", "seed", "int", "-", 0, "Seed of the jitter.", lo=0),
+    P("block", "hydrostatic", "bool", "-", True,
+      "Start a block that rests on the floor (its low face on the domain's, along gravity) "
+      "with no velocity at hydrostatic equilibrium: each layer compressed to the density "
+      "whose pressure (eos) is the weight above it, as a column at rest before its release. "
+      "false: the plain lattice at rest density, which first sinks and rings."),
     # emitter: [[emitter]]
     P("emitter", "position", "vec", "m", REQUIRED, "Centre of the nozzle."),
     P("emitter", "direction", "vec", "-", REQUIRED, "Direction of the stream (normalised)."),

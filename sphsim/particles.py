@@ -29,12 +29,53 @@ def block_positions(lo, hi, spacing: float, jitter: float = 0.0, seed: int = 0) 
     return pts
 
 
+def hydrostatic_depth(d, g: float, sc: Scene):
+    """The depth [m] below the free surface at which fluid lies that, on the resting lattice,
+    lay at depth d [m]: the column compressed to the hydrostatic density rho(d), whose
+    pressure is the weight above, p = rho0 g d (D = integral of rho0 / rho over the
+    lattice depth), for the scene's equation of state."""
+    d = np.asarray(d, float)
+    if sc["eos.model"] == "linear":  # rho / rho0 = 1 + g d / k
+        k = sc["eos.k"]
+        return (k / g) * np.log1p(g * d / k)
+    gm, c = sc["eos.gamma"], sc["eos.sound_speed"]  # rho / rho0 = (1 + gamma g d / c^2)^(1/gamma)
+    a = gm * g / (c * c)
+    e = 1.0 - 1.0 / gm
+    return ((1.0 + a * d) ** e - 1.0) / (a * e)
+
+
+def hydrostatic_start(p: np.ndarray, b: dict, sc: Scene) -> np.ndarray:
+    """A block's lattice compressed along gravity to its hydrostatic density (the column at
+    rest before it is released), when it rests on the domain's floor with no velocity and
+    gravity lies along an axis; otherwise p unchanged."""
+    gvec = np.asarray(sc["gravity.g"], float)
+    g = float(np.linalg.norm(gvec))
+    if not b["hydrostatic"] or g == 0 or any(b["velocity"]):
+        return p
+    ax = int(np.argmax(np.abs(gvec)))
+    if np.count_nonzero(gvec) != 1 or sc["domain.periodic"][ax]:  # (no floor on a periodic axis)
+        return p
+    down = gvec[ax] < 0
+    floor = sc["domain.lo"][ax] if down else sc["domain.hi"][ax]
+    base = b["lo"][ax] if down else b["hi"][ax]
+    s = sc["fluid.spacing"]
+    if abs(base - floor) > 1e-9 * max(1.0, abs(floor)) + 1e-6 * s:
+        return p
+    top = b["hi"][ax] if down else b["lo"][ax]
+    H = abs(top - base)
+    zeta = np.abs(p[ax] - base)  # height above the floor on the lattice
+    z = hydrostatic_depth(H, g, sc) - hydrostatic_depth(H - zeta, g, sc)
+    q = p.copy()
+    q[ax] = base + (z if down else -z)
+    return q
+
+
 def initial_particles(sc: Scene) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities (dim, n) of every block."""
     dim, s = sc.dim, sc["fluid.spacing"]
     pos, vel = [np.zeros((dim, 0))], [np.zeros((dim, 0))]
     for b in sc.blocks:
-        p = block_positions(b["lo"], b["hi"], s, b["jitter"], b["seed"])
+        p = hydrostatic_start(block_positions(b["lo"], b["hi"], s, b["jitter"], b["seed"]), b, sc)
         pos.append(p)
         vel.append(np.repeat(np.asarray(b["velocity"], float)[:, None], p.shape[1], axis=1))
     return np.concatenate(pos, axis=1), np.concatenate(vel, axis=1)

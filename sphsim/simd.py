@@ -251,18 +251,33 @@ def _transpose8(builder, rows):
     return out
 
 
-def _force8_codegen(viscous, ghost):
-    def codegen(context, builder, signature, args):
-        return _force8(context, builder, signature, args, viscous, ghost)
-    return codegen
+FORCE8_CONSTANTS = 12  # m, eps, h, cl, ih, one, gw4, tiny, tiny2, ava, avb, aveta2 (forces.py)
 
 
-def _force8(context, builder, signature, args, viscous, ghost):
+def force8_terms(terms: str) -> dict:
+    """The terms of a force block, from its literal: words among "var" (the variational
+    pressure force: pi and the packed rows' pressure slot hold p / rho^2, and the pressure
+    term is m (pi + pj) gradW; else m (pi + pj) / (rho_i rho_j) gradW), "mueller" (Mueller's
+    viscosity), "av" (Monaghan's artificial viscosity), "free" or "noslip" (wall-ghost
+    entries: j mirrored, its velocity too)."""
+    words = set(terms.split())
+    unknown = words - {"var", "mueller", "av", "free", "noslip"}
+    if unknown:
+        raise ValueError(f"force8_3d: unknown terms {sorted(unknown)}")
+    ghost = "noslip" if "noslip" in words else ("free" if "free" in words else None)
+    return dict(variational="var" in words, viscous="mueller" in words, artificial="av" in words,
+                ghost=ghost)
+
+
+def _force8(context, builder, signature, args, viscous, ghost, variational, artificial):
     pkbase, accbase, nbase = _bases(context, builder, signature, args)
     pk_t = signature.args[0]
     at, cnt, i = args[3], args[4], args[5]
     xi, yi, zi, vxi, vyi, vzi, pi, rinvi = args[6:14]
-    m, eps, h, cl, ih, one, gw4, tiny, tiny2, jmask = args[14:24]
+    consts = cgutils.unpack_tuple(builder, args[14])
+    m, eps, h, cl, ih, one, gw4, tiny, tiny2, ava, avb, aveta2 = consts
+    walls = cgutils.unpack_tuple(builder, args[15])
+    jmask = args[16]
     ft, size, name, vf, vi, vb = _vector_types(context, pk_t.dtype, F8)
     module = builder.module
 
@@ -282,6 +297,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     PI, RINVI, M, EPS, H, CL, IH, ONE, GW4 = (splat(v) for v in (pi, rinvi, m, eps, h, cl, ih,
                                                                   one, gw4))
     TINY, TINY2 = splat(tiny), splat(tiny2)
+    AVA, AVB, AVETA2 = splat(ava), splat(avb), splat(aveta2)
     NTINY = builder.fsub(zero, TINY)
     I32 = splat(builder.trunc(i, _i32), vi)
     c8 = ir.Constant(_i64, F8)
@@ -305,7 +321,7 @@ def _force8(context, builder, signature, args, viscous, ghost):
     xj, yj, zj, vxj, vyj, vzj, pj, rinvj = _transpose8(builder, rows)
     if ghost:  # j mirrored across the walls in the entry's S bits (grid.mirror_point)
         xyz, vel = [xj, yj, zj], [vxj, vyj, vzj]
-        for a, (on, w) in enumerate(zip(_walls_on(builder, ent, jmask, vi), args[24:27])):
+        for a, (on, w) in enumerate(zip(_walls_on(builder, ent, jmask, vi), walls)):
             xyz[a] = _mirrored(builder, on, xyz[a], w)
             if ghost == "noslip":  # the whole velocity reversed
                 vel[a] = builder.fsub(zero, vel[a])
@@ -331,7 +347,19 @@ def _force8(context, builder, signature, args, viscous, ghost):
     q = builder.select(builder.fcmp_ordered("<", q, ONE), q, ONE)
     d = builder.fsub(ONE, q)
     g = builder.fmul(builder.fmul(builder.fmul(GW4, d), d), d)
-    f = builder.fmul(builder.fmul(builder.fmul(M, builder.fadd(PI, pj)), inv), g)
+    if variational:  # pi and pj: p / rho^2 (forces.force_segment)
+        f = builder.fmul(builder.fmul(M, builder.fadd(PI, pj)), g)
+    else:
+        f = builder.fmul(builder.fmul(builder.fmul(M, builder.fadd(PI, pj)), inv), g)
+    if artificial:  # Monaghan's: m Pi_ij gradW, for approaching pairs (forces.force_segment)
+        vr = builder.fmul(builder.fsub(VXI, vxj), dx)
+        vr = builder.call(fma, [builder.fsub(VYI, vyj), dy, vr])
+        vr = builder.call(fma, [builder.fsub(VZI, vzj), dz, vr])
+        mu = builder.fdiv(vr, builder.fadd(builder.fmul(r, r), AVETA2))
+        pij = builder.fmul(builder.fsub(builder.fmul(AVB, mu), AVA), mu)
+        pij = builder.fmul(pij, builder.fadd(RINVI, rinvj))
+        pij = builder.select(builder.fcmp_ordered("<", vr, zero), pij, zero)
+        f = builder.call(fma, [builder.fmul(M, pij), g, f])
     tx = builder.fmul(f, dx)
     ty = builder.fmul(f, dy)
     tz = builder.fmul(f, dz)
@@ -373,45 +401,33 @@ def _force8(context, builder, signature, args, viscous, ghost):
     return context.make_tuple(builder, signature.return_type, [_hsum8(builder, v) for v in new])
 
 
-def _force8_intrinsic(viscous, ghost=None):
-    def typer(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m,
-              eps, h, cl, ih, one, gw4, tiny, tiny2, jmask):
-        ft = pk.dtype
-        sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
-                                   *([ft] * 17), types.int64)
-        return sig, _force8_codegen(viscous, None)
+@intrinsic
+def force8_3d(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, consts,
+              walls, jmask, terms):
+    """(pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, consts, walls, jmask,
+    terms) -> (ax, ay, az): the pair accelerations of particle i from the entries
+    nbr[at:at + cnt] (cnt >= 1) of its row, in 3D with Wendland C2's gradient, in blocks of
+    eight (a loop inside the intrinsic). consts: FORCE8_CONSTANTS numbers (forces.py), walls:
+    (wx, wy, wz), terms: a literal string (force8_terms) fixed where it is called. Each lane's
+    row of the flat packed rows pk (PACK_WIDTH = 8 slots: x y z vx vy vz p 1/rho) is loaded
+    as one vector and the eight transposed; each term is subtracted from acc[4 j:4 j + 3]
+    (not for wall ghosts, whose force is their particle's only); returns the terms' sum:
+    lane by lane over the blocks, then a fixed tree over the lanes. The arithmetic is
+    forces.force_segment's, lane for lane; the lanes past cnt add nothing (they read lane
+    0's entry again)."""
+    if not isinstance(terms, types.StringLiteral):
+        return None  # (numba then types the call again with the literal)
+    t = force8_terms(terms.literal_value)
+    ft = pk.dtype
+    sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
+                               *([ft] * 8), types.UniTuple(ft, FORCE8_CONSTANTS),
+                               types.UniTuple(ft, 3), types.int64, terms)
 
-    def typer_ghost(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi,
-                    m, eps, h, cl, ih, one, gw4, tiny, tiny2, jmask, wx, wy, wz):
-        ft = pk.dtype
-        sig = types.UniTuple(ft, 3)(pk, acc, nbr, types.uint64, types.uint64, types.int64,
-                                   *([ft] * 17), types.int64, ft, ft, ft)
-        return sig, _force8_codegen(viscous, ghost)
+    def codegen(context, builder, signature, args):
+        return _force8(context, builder, signature, args, t["viscous"], t["ghost"],
+                       t["variational"], t["artificial"])
 
-    t = typer_ghost if ghost else typer
-    t.__name__ = "force8_3d" + ("_visc" if viscous else "") + (f"_{ghost}" if ghost else "")
-    return intrinsic(t)
-
-
-# force8_3d[_visc](pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi, rinvi, m, eps, h,
-# cl, ih, one, gw4, tiny, tiny2, jmask) -> (ax, ay, az): the pressure (Wendland C2's
-# gradient) and, with _visc, Mueller's viscosity of particle i from the entries
-# nbr[at:at + cnt] (cnt >= 1) of its row, in 3D, in blocks of eight (a loop inside the
-# intrinsic). Each lane's row of the flat packed rows pk (PACK_WIDTH = 8 slots: x y z vx
-# vy vz p 1/rho) is loaded as one vector and the eight transposed; each term is
-# subtracted from acc[4 j:4 j + 3]; returns the terms' sum: lane by lane over the blocks,
-# then a fixed tree over the lanes. The arithmetic is forces.force_segment's, lane for
-# lane; the lanes past cnt add nothing (they read lane 0's entry again).
-# force8_3d[_visc]_{free,noslip}(..., jmask, wx, wy, wz): the same over wall-ghost entries
-# (j | S << JBITS): j's position mirrored across the walls (wx, wy, wz) in S, its
-# velocity too (free slip: the normal components; no slip: all of it), and no term
-# written to j (a ghost's force is its particle's only; forces.force_segment, GHOSTS).
-force8_3d = _force8_intrinsic(False)
-force8_3d_visc = _force8_intrinsic(True)
-force8_3d_free = _force8_intrinsic(False, "free")
-force8_3d_visc_free = _force8_intrinsic(True, "free")
-force8_3d_noslip = _force8_intrinsic(False, "noslip")
-force8_3d_visc_noslip = _force8_intrinsic(True, "noslip")
+    return sig, codegen
 
 
 # ---------------------------------------------------------------------------

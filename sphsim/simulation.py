@@ -80,6 +80,7 @@ class Simulation:
         self.h = sc["fluid.h"]
         self.c = sc["eos.sound_speed"]
         self.cfl = sc["time.cfl"]
+        self.av_beta = sc["viscosity.beta"]
         nu = sc["viscosity.nu"] if sc["viscosity.model"] == "morris" else (
             sc["viscosity.epsilon"] / sc["fluid.rest_density"])
         self.nu_est = nu
@@ -105,6 +106,8 @@ class Simulation:
         self._energy: list | None = None  # energy watch: [E at its first check, scale]
         self._energy_in = 0.0  # kinetic + potential energy brought in by emitters since then
         self._energy_fail: float | None = None
+        self._eos: dict | None = None  # metrics.eos_of, for the energy watch
+        self.settle_steps = 0  # steps of settle() before step 0
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -120,7 +123,8 @@ class Simulation:
     # -- time step ----------------------------------------------------------
     def dt_limits(self, amax2: float, vmax2: float) -> DtLimits:
         hh = 0.5 * self.h
-        sound = self.cfl * hh / (self.c + math.sqrt(vmax2))
+        # (Monaghan 1992's limit with the quadratic artificial viscosity: its signal speed)
+        sound = self.cfl * hh / (self.c + math.sqrt(vmax2) * (1 + 1.2 * self.av_beta))
         force = self.cfl * math.sqrt(hh / math.sqrt(amax2)) if amax2 > 0 else math.inf
         visc = self.cfl * hh * hh / self.nu_est if self.nu_est > 0 else math.inf
         return DtLimits(sound, force, visc)
@@ -187,9 +191,11 @@ class Simulation:
         [J; J/m in 2D] (sphsim.metrics.energy; densities of the last density pass)."""
         from .metrics import energy, eos_of
 
+        if self._eos is None:
+            self._eos = eos_of(self.scene)
         s, n = self.stepper, self.stepper.n
         return energy(s.pos[:, :n].T, s.vel[:, :n].T, s.rho[:n], self.scene["fluid.mass"],
-                      self.scene["gravity.g"], self.scene["domain.lo"], eos_of(self.scene))["total"]
+                      self.scene["gravity.g"], self.scene["domain.lo"], self._eos)["total"]
 
     def _watch_energy(self) -> None:
         """The energy watch: every ENERGY_EVERY steps, the total energy may exceed its
@@ -262,11 +268,13 @@ class Simulation:
         return dict(step=self.steps, time=self.time, causes=causes, ids=s.ids[bad].tolist(),
                     count=int(bad.size), message=msg)
 
-    def run(self, writer=None, progress=None, max_steps: int | None = None) -> None:
-        """Step to the scene's duration, writing frames; progress(sim) is called every step."""
+    def run(self, writer=None, progress=None, max_steps: int | None = None, poll=None) -> None:
+        """Step to the scene's duration, writing frames; progress(sim) is called every step,
+        and poll() after every step, settling included (it may raise to stop the run)."""
         duration = self.scene["time.duration"]
         interval = self.scene["output.interval"]
         if self.steps == 0 and self.frames == 0:
+            self.settle(poll)
             self.stepper.neighbour_pass()  # density and pressure for frame 0
             self._frame(writer)
         start = self.steps
@@ -283,6 +291,41 @@ class Simulation:
                 self._frame(writer)
             if progress is not None:
                 progress(self)
+            if poll is not None:
+                poll()
+
+    SETTLE_DAMPING = 0.98  # the velocities' factor after each settling step
+
+    def settle(self, poll=None) -> int:
+        """Before step 0, time.settle seconds of scene time with the velocities damped after
+        every step (dynamic relaxation: x SETTLE_DAMPING), so that fluid at rest in its
+        container finds the particles' own equilibrium (the free-surface layers move by a
+        fraction of a spacing); the clock then starts at 0 from that state, at rest.
+        Emitters do not run. Returns the steps taken."""
+        duration = self.scene["time.settle"]
+        if duration <= 0 or self.steps or self.frames:
+            return 0
+        s = self.stepper
+        t, steps = 0.0, 0
+        rule = lambda a2, v2: min(self._dt_rule(a2, v2), duration - t + 1e-300)  # noqa: E731
+        self.next_frame = math.inf  # (no frame time to land on)
+        while t < duration * (1 - 1e-12):
+            self._collapse = None
+            dt, nbad = s.step(rule)
+            t += dt
+            steps += 1
+            if nbad or self._collapse is not None:
+                self.last_dt = dt
+                self.unstable = self._diagnose(nbad)
+                raise UnstableError("while settling (time.settle): " + self.unstable["message"])
+            s.vel[:, :s.n] *= self.SETTLE_DAMPING
+            if poll is not None:
+                poll()
+        s.vel[:, :s.n] = 0.0
+        s.stale = True  # (step 0 builds the lists, as a run without settling does)
+        self.next_frame = 0.0
+        self.settle_steps = steps
+        return steps
 
     def _frame(self, writer, failed: bool = False) -> None:
         if not failed:

@@ -47,12 +47,13 @@ def compiled_passes(ch: L.Choices, phased: bool = False):
     phases. phased=True builds the paper's seven phases as separate passes,
     for the per-phase breakdown of `sphsim bench`; the two agree to round-off (their sums
     are grouped differently)."""
-    visc = ch.visc != L.VISC_NONE
+    visc = ch.visc != L.VISC_NONE or ch.artificial
     passes = {"update": integrator.build_update_pass(ch),
               "search": grid.build_search_pass(ch),
               "density": grid.build_list_density_pass(ch, with_eos=not phased)}
     if phased:
         passes["eos"] = eos.build_eos_pass(ch)
+        passes["pack_pressure"] = forces.build_pack_pressure(ch)
         passes["pressure_force"] = forces.build_force_pass(ch, True, False, False)
         if visc:
             passes["viscosity_force"] = forces.build_force_pass(ch, False, True, True)
@@ -321,7 +322,7 @@ class Stepper:
     def pair_force(self, name):
         """The pressure_force or viscosity_force pass (the first packs the pressures)."""
         if name == "pressure_force":
-            forces.pack_pressure(self.prs, self.n, self.pk, self.ch.dim)
+            self.passes["pack_pressure"](self.prs, self.n, self.pk)
         self.passes[name](self.pos, self.vel, self.rho, self.prs, self.pk, self.n, self.nbr,
                           self.off, self.nn, self.nr, self.ng, self.prm, self.acc_rows, self.ref,
                           self.plan, self.tmax)

@@ -43,13 +43,18 @@ def test_shipped_scene_runs_a_few_steps(path, in_tmp, cli):
         assert np.all(np.linalg.norm(v, axis=1) <= 2 * max(e["speed"] for e in sc.emitters) + 1.0)
     else:
         assert sim.n == len(frames[0]["id"]) > 0
-        # a few steps of free fall from rest, at most: |v| ~ g t
-        assert np.linalg.norm(v, axis=1).max() < 9.81 * sim.time * 10 + 1e-3
+        # a few steps from rest: the released column's faces (hydrostatic inside, a free
+        # surface outside) feel at most a pressure drop of rho g H over the kernel radius h,
+        # so |v| <= g (1 + H / h) t, with some margin
+        height = max(blk["hi"][1] - blk["lo"][1] for blk in sc.blocks)
+        assert np.linalg.norm(v, axis=1).max() < 9.81 * sim.time * 2 * (1 + height / sim.h) + 1e-3
 
 
 @pytest.mark.parametrize("path", SCENES, ids=lambda p: p.stem)
 def test_shipped_scene_starts_at_rest_density(path, cli):
-    sc = load_scene(path)
+    # on the plain lattice (a block resting on the floor starts hydrostatic by default:
+    # tests/test_particles.py)
+    sc = load_scene(path, [f"block.{i}.hydrostatic=false" for i in range(len(load_scene(path).blocks))])
     res = cli("check", str(path))
     assert res.exit_code == 0 and "ok: the scene is valid" in res.stdout, res.output
     if not sc.blocks or sc["kernel.density"] == "paper16":

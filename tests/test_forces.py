@@ -88,11 +88,29 @@ def brute_force(sim):
     r = np.sqrt(np.where(pair, r2, 1.0))
     gmag = np.where(pair, kernel_g(sc["kernel.gradient"], sc["kernel.density"], dim, h, r), 0.0)
     inv = 1.0 / (rho[:, None] * rho[None, :])
-    # pressure (the form documented in sphsim/forces.py, which is -grad p / rho in the
-    # interior): a_i = -sum_j m (p_i + p_j) / (rho_i rho_j) grad_i W_ij
-    f = m * (p[:, None] + p[None, :]) * inv * gmag / r
+    # pressure (the forms documented in sphsim/forces.py, both -grad p / rho in the
+    # interior): a_i = -sum_j m (p_i / rho_i^2 + p_j / rho_j^2) grad_i W_ij ("variational",
+    # the default), or -sum_j m (p_i + p_j) / (rho_i rho_j) grad_i W_ij ("sum")
+    if sc["kernel.normalise"]:  # the pressure gradient over its lattice factor (sphsim/kernels.py)
+        gmag = gmag / kernels.gradient_lattice_factor(dim, sc["fluid.spacing"], h,
+                                                      sc["kernel.density"], sc["kernel.gradient"])
+    if sc["forces.pressure"] == "variational":
+        q = p / rho**2
+        f = m * (q[:, None] + q[None, :]) * gmag / r
+    else:
+        f = m * (p[:, None] + p[None, :]) * inv * gmag / r
     terms = f[:, :, None] * d
     vij = v[:, None, :] - v[None, :, :]
+    alpha, beta = sc["viscosity.alpha"], sc["viscosity.beta"]
+    if alpha or beta:
+        # Monaghan's artificial viscosity, with the pressure force's gradient: a_i += -sum_j m
+        # Pi_ij grad_i W_ij, Pi_ij = (-alpha c mu + beta mu^2) / rho_ij for v_ij . x_ij < 0,
+        # mu = h v_ij . x_ij / (r^2 + 0.01 h^2), 1 / rho_ij = (1 / rho_i + 1 / rho_j) / 2
+        vr = np.sum(vij * d, axis=-1)
+        mu = h * vr / (r * r + 0.01 * h * h)
+        pij = np.where(pair & (vr < 0), (-alpha * sc["eos.sound_speed"] * mu + beta * mu * mu)
+                       * 0.5 * (1 / rho[:, None] + 1 / rho[None, :]), 0.0)
+        terms = terms + (m * pij * gmag / r)[:, :, None] * d
     model = sc["viscosity.model"]
     if model == "morris":
         # the pressure force's gradient (spiky for 'spiky_paper', which is not a gradient), and
@@ -138,6 +156,12 @@ CASES = {
     "3d-wendland-mueller-f64": lambda: floating_scene(
         3, viscosity={"model": "mueller", "epsilon": 20.0}),
     "3d-wendland-inviscid-f64": lambda: floating_scene(3, viscosity={"model": "none"}),
+    # the other pressure form, forces.pressure = "sum" (scalar and vector paths)
+    "2d-tait-morris-sum": lambda: dict(floating_scene(2, viscosity={"model": "morris", "nu": 0.02}),
+                                       forces={"pressure": "sum"}),
+    "3d-wendland-mueller-f64-sum": lambda: dict(
+        floating_scene(3, viscosity={"model": "mueller", "epsilon": 20.0}),
+        forces={"pressure": "sum"}),
 }
 # relative round-off allowed against the magnitude of the summed terms: float64 sums of
 # ~20-60 terms (fastmath may reorder them) stay within ~1e-14; the float32 state carries

@@ -370,7 +370,7 @@ def test_a_resting_lattice_has_rest_density_inside_and_full_density_at_a_mirror_
         "eos": {"model": "tait", "sound_speed": 20.0, "clamp_negative": True},
         "viscosity": {"model": "morris", "nu": 1e-3},
         "time": {"duration": 1.0},
-        "block": [{"lo": [0.0, 0.0], "hi": [0.4, 0.4]}],
+        "block": [{"lo": [0.0, 0.0], "hi": [0.4, 0.4], "hydrostatic": False}],  # the lattice
     }
     sim = Simulation(parse_scene(toml_text(tables), "lattice.toml"))
     sim.stepper.neighbour_pass()

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import assert_same_frames, read_frames, small_scene, status_of, toml_text, write_scene
 from sphsim import __version__
-from sphsim.particles import block_positions
+from sphsim.particles import block_positions, initial_particles
 from sphsim.reader import open_run
 from sphsim.scene import parse_scene
 from sphsim.simulation import Simulation
@@ -100,7 +100,10 @@ def test_frame_0_is_the_initial_state(complete_run):
     f0 = read_frames(out)[0]
     order = np.argsort(f0["id"])
     assert np.array_equal(f0["id"][order], np.arange(100))
-    lattice = block_positions([0.0, 0.0], [0.2, 0.2], 0.02).T  # ids follow the block lattice
+    # ids follow the block lattice (compressed to its hydrostatic start: the block rests on
+    # the floor)
+    lattice = initial_particles(sc)[0].T
+    assert np.allclose(lattice, block_positions([0.0, 0.0], [0.2, 0.2], 0.02).T, atol=1e-3)
     assert np.array_equal(f0["position"][order], lattice.astype(np.float32))
     assert np.all(f0["velocity"] == 0)
     # the density and pressure of the initial state, as the solver computes them

@@ -60,7 +60,7 @@ def test_the_search_lists_the_same_entries_with_and_without_it(monkeypatch):
     tables = {"scene": {"dim": 3},
               "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
               "fluid": {"spacing": 0.05, "h": 0.1}, "time": {"duration": 1.0},
-              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8], "hydrostatic": False}]}  # it falls
     sim = Simulation(parse_scene(toml_text(tables), "simd-test.toml"))
     sim.run(max_steps=120)
     s = sim.stepper
@@ -119,7 +119,7 @@ def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, 
               "fluid": {"spacing": 0.05, "h": 0.1}, "time": {"duration": 1.0},
               # strong enough that the ghosts' mirrored velocities show in the sums
               "viscosity": {"model": viscosity, **({"epsilon": 20.0} if viscosity == "mueller" else {})},
-              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8], "hydrostatic": False}]}  # it falls
     sim = Simulation(parse_scene(toml_text(tables), "simd-force.toml"))
     sim.run(max_steps=60)
     s, n = sim.stepper, sim.n
@@ -152,7 +152,7 @@ def test_the_vector_density_block_gives_the_scalar_loops_densities_and_rows(prec
     tables = {"scene": {"dim": 3, "precision": precision},
               "domain": {"lo": [0, 0, 0], "hi": [2.4, 1.6, 0.8], "walls": "mirror"},
               "fluid": {"spacing": 0.05, "h": h}, "time": {"duration": 1.0},
-              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8]}]}
+              "block": [{"lo": [0, 0, 0], "hi": [0.8, 0.6, 0.8], "hydrostatic": False}]}  # it falls
     sim = Simulation(parse_scene(toml_text(tables), "simd-density.toml"))
     sim.run(max_steps=40)
     s, n = sim.stepper, sim.n

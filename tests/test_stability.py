@@ -174,14 +174,15 @@ def test_mueller_viscosity_huge_epsilon_is_stable_with_adaptive_steps():
 def test_energy_creating_scheme_is_stopped_by_the_energy_watch():
     """Mueller's spiky gradient with poly6 densities is not energy-consistent: the
     column gains energy without ever exceeding the speed or density limits (it ran
-    to the end +156 % before the energy watch). The watch now stops it."""
+    to the end +156 % before the energy watch). The watch now stops it. (Without the
+    artificial viscosity, whose dissipation hides some of it.)"""
     r = checked_run(column("kernel.density='poly6'", "kernel.gradient='spiky'",
-                           "fluid.h_ratio=2.0"))
+                           "fluid.h_ratio=2.0", "viscosity.alpha=0"))
     assert_clear_stop(r)
     assert "total energy" in r["message"] and "creating energy" in r["message"]
     # switched off, the same run goes to the end with the energy created
     r = checked_run(column("kernel.density='poly6'", "kernel.gradient='spiky'",
-                           "fluid.h_ratio=2.0", "watch.max_energy_growth=0"))
+                           "fluid.h_ratio=2.0", "watch.max_energy_growth=0", "viscosity.alpha=0"))
     assert r["outcome"] == "stable" and r["energy_growth"] > 0.25
 
 
