@@ -91,7 +91,7 @@ def speed_markdown(doc: dict) -> str:
 
 
 def phases_markdown(doc: dict) -> str:
-    from sphsim.bench import PAPER_TICKS, PHASES, TICK_MS
+    from sphsim.bench.speed import PAPER_TICKS, PHASES, TICK_MS
 
     rows = [r for r in doc["rows"] if not r.get("unstable") and r.get("density_ms") is not None]
     if not rows:

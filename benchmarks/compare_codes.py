@@ -64,8 +64,8 @@ def _median_step(stamps, warm):
 def worker_sphsim(n: int, steps: int, threads: int | None) -> dict:
     import numba
 
-    from sphsim.bench import bench_point, resize_scene
-    from sphsim.scene import load_scene
+    from sphsim.bench.speed import bench_point, resize_scene
+    from sphsim.scene.loader import load_scene
 
     if threads:
         numba.set_num_threads(threads)

@@ -64,8 +64,8 @@ def run_one(path: str, overrides: list[str], duration: float | None, q) -> None:
 
     from sphsim import metrics
     from sphsim.errors import UnstableError
-    from sphsim.scene import load_scene
-    from sphsim.simulation import Simulation
+    from sphsim.scene.loader import load_scene
+    from sphsim.solver.simulation import Simulation
 
     ov = list(overrides) + ([f"time.duration={duration}"] if duration else [])
     try:

@@ -11,11 +11,11 @@ The Python API, in the order the data flows:
         x = run.frame(run.n_frames - 1)["position"]
 """
 
-__version__ = "0.1.0"
+from .version import __version__
 
 _API = {
-    "load_scene": "sphsim.scene", "parse_scene": "sphsim.scene", "Scene": "sphsim.scene",
-    "Simulation": "sphsim.simulation", "Writer": "sphsim.output", "open_run": "sphsim.reader",
+    "load_scene": "sphsim.scene.loader", "parse_scene": "sphsim.scene.loader", "Scene": "sphsim.scene.loader",
+    "Simulation": "sphsim.solver.simulation", "Writer": "sphsim.io.writer", "open_run": "sphsim.io.reader",
     "SphsimError": "sphsim.errors", "InputError": "sphsim.errors", "SceneError": "sphsim.errors",
     "UnstableError": "sphsim.errors", "OutputError": "sphsim.errors",
 }
@@ -33,9 +33,9 @@ def run(scene, out=None, overwrite: bool = False, progress=None):
     """Run a scene (a Scene or a path) to its duration, writing HDF5; returns the Simulation.
     Raises UnstableError (the file keeps every frame and the failing state)."""
     from .errors import UnstableError
-    from .output import Writer
-    from .scene import Scene, load_scene
-    from .simulation import Simulation
+    from .io.writer import Writer
+    from .scene.loader import Scene, load_scene
+    from .solver.simulation import Simulation
 
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     sim = Simulation(sc)

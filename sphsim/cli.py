@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import os
 import signal
 import sys
@@ -10,33 +9,9 @@ import time
 
 import click
 
-from . import __version__
-from .errors import InputError, OutputError, SphsimError, UnstableError
-
-
-def fail(e: SphsimError, hard: bool = False) -> None:
-    """One line on stderr and the error's exit status; hard: leave without the
-    interpreter's clean-up (os._exit, after flushing), for a run whose HDF5 file could
-    not be closed, as HDF5's own clean-up at exit then crashes (run)."""
-    click.echo(f"sphsim: error: {e}", err=True)
-    if hard:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(e.exit_code)
-    sys.exit(e.exit_code)
-
-
-def friendly(fn):
-    """Turn sphsim errors into one line and an exit status, never a traceback."""
-
-    @functools.wraps(fn)
-    def wrapper(*a, **k):
-        try:
-            return fn(*a, **k)
-        except SphsimError as e:
-            fail(e)
-
-    return wrapper
+from .version import __version__
+from .console import fail, friendly
+from .errors import InputError, OutputError, UnstableError
 
 
 def set_threads(threads: int | None) -> None:
@@ -52,7 +27,7 @@ def set_threads(threads: int | None) -> None:
 def compiling_note(sim) -> None:
     """Say so (on stderr) when the first pass will compile: a cold start is silent for
     tens of seconds otherwise."""
-    from . import precompile
+    from .solver import precompile
 
     if precompile.cold(sim.stepper):
         k = precompile.workers()
@@ -162,9 +137,9 @@ class StopRequest:
 class LazyGroup(click.Group):
     """Commands whose modules are heavy (PyVista, matplotlib) load only when used."""
 
-    LAZY = {"render": ("sphsim.render", "render_command"),
-            "export": ("sphsim.export", "export_command"),
-            "bench": ("sphsim.bench", "bench_command")}
+    LAZY = {"render": ("sphsim.viz.render", "render_command"),
+            "export": ("sphsim.io.export", "export_command"),
+            "bench": ("sphsim.bench.speed", "bench_command")}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
@@ -213,9 +188,10 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     Exit status: 0 done, 2 bad input, 3 unstable (the output keeps every frame
     and the failing state), 4 output error, 130 interrupted (resume with --resume).
     """
-    from .output import Writer, check_output_path
-    from .scene import load_scene
-    from .simulation import Simulation
+    from .io.resume import resume as resume_run
+    from .io.writer import Writer, check_output_path
+    from .scene.loader import load_scene
+    from .solver.simulation import Simulation
 
     sc = load_scene(scene, list(overrides))
     if resume and out and out != resume:
@@ -232,7 +208,7 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     info = sim.summary()
     if not quiet:
         click.echo(summary_text(sim, info, path), err=True)
-    writer = Writer.resume(path, sim) if resume else Writer.create(path, sim, overwrite)
+    writer = resume_run(path, sim) if resume else Writer.create(path, sim, overwrite)
     if resume and not quiet:
         click.echo(f"resume     from t = {sim.time:.6g} s, step {sim.steps}, frame {sim.frames}", err=True)
     prog = Progress(sim, quiet)
@@ -286,8 +262,8 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
 @friendly
 def check(scene, overrides):
     """Validate SCENE and print its start-up summary, without running it."""
-    from .scene import load_scene
-    from .simulation import Simulation
+    from .scene.loader import load_scene
+    from .solver.simulation import Simulation
 
     sc = load_scene(scene, list(overrides))
     sim = Simulation(sc)
@@ -300,7 +276,7 @@ def check(scene, overrides):
 @click.option("--markdown", is_flag=True, help="Print the reference page (docs/parameters.md).")
 def params(markdown):
     """List every scene parameter: name, unit, default, range, meaning."""
-    from .params import PARAMS, reference_markdown
+    from .scene.params import PARAMS, reference_markdown
 
     if markdown:
         click.echo(reference_markdown())

@@ -19,9 +19,11 @@ import numba
 from numba import njit
 
 
-# the modules that hold jitted code or the constants it is compiled with
-KERNEL_MODULES = ("jit.py", "layout.py", "kernels.py", "grid.py", "eos.py", "forces.py",
-                  "integrator.py", "step.py", "simd.py")
+# the modules that hold jitted code or the constants it is compiled with (paths in the
+# package): this file and the physics and solver packages
+KERNEL_MODULES = ("jit.py",) + tuple(sorted(
+    str(p.relative_to(Path(__file__).parent)) for folder in ("physics", "solver")
+    for p in (Path(__file__).parent / folder).glob("*.py")))
 
 
 def cache_dir() -> str:

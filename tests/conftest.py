@@ -9,7 +9,7 @@
 - `cli`: run `sphsim ...` in-process (click CliRunner); restores the numba thread count.
 - `kernel_w(name, dim, h, r2)`, `kernel_g(name, dim, h, r)`: the density kernels W and the
   pressure-gradient magnitudes |grad W| written out in numpy from their formulas
-  (sphsim/kernels.py docstring), for brute-force checks.
+  (sphsim/physics/kernels.py docstring), for brute-force checks.
 - `read_frames(path)`: every complete frame of an output file, read with plain h5py.
 - `one_thread`: numba on one thread for a module (results do not depend on the thread
   count, and on a busy 2-core machine each parallel region of a tiny test scene costs
@@ -138,7 +138,7 @@ def kernel_w(name: str, dim: int, h: float, r2):
     """Density kernel W(r) for squared distances r2 (zero for r >= h)."""
     import numpy as np
 
-    from sphsim.kernels import constants
+    from sphsim.physics.kernels import constants
 
     c = constants(dim, h)
     r2 = np.asarray(r2, float)
@@ -160,7 +160,7 @@ def kernel_g(gradient: str, density: str, dim: int, h: float, r):
     kernel.density = `density`, at distances r (zero for r >= h)."""
     import numpy as np
 
-    from sphsim.kernels import constants
+    from sphsim.physics.kernels import constants
 
     c = constants(dim, h)
     r = np.asarray(r, float)

@@ -16,7 +16,7 @@ from conftest import (assert_same_frames, read_frames, small_scene, sphsim_comma
                       write_scene)
 from sphsim import __version__
 from sphsim.cli import cli as sphsim_group
-from sphsim.scene import builtin_scene_text
+from sphsim.scene.loader import builtin_scene_text
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -140,7 +140,7 @@ def test_an_unstable_run_exits_3_and_keeps_its_frames_and_the_failing_state(in_t
     speed = np.sqrt((last["velocity"].astype(float) ** 2).sum(axis=1))
     assert speed.max() > 3.0 * 20.0
     assert np.all(np.isfinite(frames[0]["position"]))
-    from sphsim.reader import open_run
+    from sphsim.io.reader import open_run
 
     with open_run(in_tmp / "u.h5") as run:
         assert run.status_state == "unstable" and run.n_frames == len(frames)
@@ -293,7 +293,7 @@ def test_a_killed_run_leaves_a_readable_file_that_resumes_bit_for_bit(long_run, 
     code, err, running = refused[0]
     assert running is None, "the run ended before the refusal could be checked"
     assert code == 2 and "is still being written by process" in err, err
-    from sphsim.reader import open_run
+    from sphsim.io.reader import open_run
 
     with open_run(out) as run:  # opens, and says what it knows: still "running"
         assert run.status_state == "running"

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, read_frames, status_of
-from sphsim.scene import load_scene
-from sphsim.simulation import Simulation
+from sphsim.scene.loader import load_scene
+from sphsim.solver.simulation import Simulation
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -33,8 +33,8 @@ from hypothesis import strategies as st
 
 from conftest import CONFIGS, read_frames, small_scene, status_of, toml_text, write_scene
 from sphsim.errors import SceneError
-from sphsim.params import ARRAY_TABLES, PARAMS, SINGLE_TABLES
-from sphsim.scene import parse_scene
+from sphsim.scene.params import ARRAY_TABLES, PARAMS, SINGLE_TABLES
+from sphsim.scene.loader import parse_scene
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -378,7 +378,7 @@ def test_output_folder_not_writable(scene_file, in_tmp, cli):
 def test_output_folder_not_writable_as_root_too(scene_file, in_tmp, cli, monkeypatch):
     """The same check without relying on permissions (root may write anywhere):
     os.access says no."""
-    import sphsim.output as out
+    import sphsim.io.writer as out
 
     real = os.access
     target = str(in_tmp / "ro")

@@ -31,9 +31,10 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, toml_text
-from sphsim import kernels, metrics
-from sphsim.scene import load_scene, parse_scene
-from sphsim.simulation import Simulation
+from sphsim.physics import kernels
+from sphsim.bench import metrics
+from sphsim.scene.loader import load_scene, parse_scene
+from sphsim.solver.simulation import Simulation
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "validation"
 

@@ -1,0 +1,281 @@
+"""The one table of every scene parameter.
+
+Each row declares a parameter once: its table, key, type, unit, default,
+allowed range or choices, and a one-line meaning. The loader (scene.py),
+the validation, the `--set table.key=value` overrides and the generated
+reference page (docs/parameters.md, `sphsim params`) all read this table.
+
+Units: SI throughout. In 2D, "volume" is area and density is kg/m^2; a
+"dim-vector" has `scene.dim` components (x, y[, z]); y is up by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+REQUIRED = object()  # marker: no default, the scene must give it
+AUTO = None  # marker: default computed from other parameters (documented)
+
+
+@dataclass(frozen=True)
+class Param:
+    table: str
+    key: str
+    kind: str  # "float", "int", "bool", "str", "vec" (dim floats), "list[str]", "bools" (dim bools)
+    unit: str
+    default: Any
+    meaning: str
+    lo: float | None = None  # inclusive lower bound (numbers, vector components)
+    hi: float | None = None  # inclusive upper bound
+    choices: tuple | None = None
+    lo_open: bool = False  # lower bound exclusive
+
+    @property
+    def name(self) -> str:
+        return f"{self.table}.{self.key}"
+
+    def range_text(self) -> str:
+        if self.choices:
+            return " | ".join(str(c) for c in self.choices)
+        if self.lo is None and self.hi is None:
+            return "any"
+        lo = "-inf" if self.lo is None else f"{self.lo:g}"
+        hi = "inf" if self.hi is None else f"{self.hi:g}"
+        return f"{'(' if self.lo_open else '['}{lo}, {hi}]"
+
+    def default_text(self) -> str:
+        if self.default is REQUIRED:
+            return "required"
+        if self.default is AUTO:
+            return "auto"
+        if isinstance(self.default, str):
+            return f'"{self.default}"'
+        if isinstance(self.default, bool):
+            return str(self.default).lower()
+        return str(self.default)
+
+
+P = Param
+FIELDS = ("position", "velocity", "density", "pressure", "id")
+
+# Tables that appear once ([table]) and tables that repeat ([[table]]).
+SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "forces", "viscosity",
+                 "time", "output", "watch")
+ARRAY_TABLES = ("block", "emitter", "obstacle")
+
+PARAMS: tuple[Param, ...] = (
+    # scene
+    P("scene", "name", "str", "-", "", "Free-text name of the scene, stored in the output."),
+    P("scene", "dim", "int", "-", 3, "Spatial dimension; a 2D scene runs 2D kernels.", choices=(2, 3)),
+    P("scene", "precision", "str", "-", "float64", "Floating-point type of the solver state.",
+      choices=("float32", "float64")),
+    # domain
+    P("domain", "lo", "vec", "m", AUTO, "Low corner of the wall box (default: all zeros)."),
+    P("domain", "hi", "vec", "m", REQUIRED, "High corner of the wall box."),
+    P("domain", "walls", "str", "-", "mirror",
+      "Wall model: 'mirror' adds ghost particles mirrored across each wall (full kernel support, "
+      "correct wall pressure); 'reflect' is the paper's velocity reflection only.",
+      choices=("mirror", "reflect")),
+    P("domain", "slip", "str", "-", "free",
+      "Ghost velocity for 'mirror' walls: 'free' mirrors the normal component (free slip), "
+      "'no' reverses the whole velocity (no slip).", choices=("free", "no")),
+    P("domain", "restitution", "float", "-", 0.5,
+      "Fraction of the normal velocity kept when a particle is reflected by a wall or obstacle "
+      "(1 = elastic, 0 = fully damped).", lo=0.0, hi=1.0),
+    P("domain", "periodic", "bools", "-", AUTO,
+      "Per axis: true makes that axis periodic (no walls on it). Default: all false."),
+    # gravity
+    P("gravity", "g", "vec", "m/s^2", AUTO, "Gravity vector (default: -9.81 along y)."),
+    # fluid
+    P("fluid", "rest_density", "float", "kg/m^dim", AUTO,
+      "Rest density rho0 (default 1000, or, when fluid.mass is given, the density of the "
+      "initial lattice: mass x the kernel sum over the lattice).", lo=0.0, lo_open=True),
+    P("fluid", "spacing", "float", "m", REQUIRED,
+      "Lattice spacing of the initial particles (1 micrometre to 1 km: outside that the "
+      "kernel constants, h^-9, overflow or vanish in float32).", lo=1e-6, hi=1e3),
+    P("fluid", "mass", "float", "kg", AUTO,
+      "Mass of each particle (default: the mass at which the initial lattice has exactly the "
+      "rest density, rest_density / kernel sum over the lattice, within a few % of "
+      "rest_density * spacing^dim).", lo=0.0, lo_open=True),
+    P("fluid", "h", "float", "m", AUTO,
+      "Smoothing radius h: kernel support, neighbour radius (default h_ratio * spacing; "
+      "above 1 and at most 6 x the spacing, as h_ratio; at most 6 km).", lo=1e-6, hi=6e3),
+    P("fluid", "h_ratio", "float", "-", 2.0, "h / spacing, used when fluid.h is not given "
+      "(above 1: the kernels vanish at r = h, so at 1 the lattice has no neighbours).",
+      lo=1.0, hi=6.0, lo_open=True),
+    P("fluid", "particle_radius", "float", "m", AUTO,
+      "Radius to draw particles with (default spacing / 2); display only.", lo=0.0, lo_open=True),
+    # kernel
+    P("kernel", "density", "str", "-", "wendland",
+      "Density kernel: Wendland's C2, 21/(2 pi h^3) (1 - q)^4 (1 + 4 q), q = r/h (3D; 2D "
+      "7/(pi h^2)), free of the pairing instability (the default; see docs/stability.md); "
+      "Mueller's 'poly6' (normalised); or 'paper16', the paper's eq. 10 "
+      "315/(64 pi h^9) (h^1.6 - d^1.6)^4 exactly as printed (not normalised).",
+      choices=("wendland", "poly6", "paper16")),
+    P("kernel", "gradient", "str", "-", "density",
+      "Pressure-gradient kernel: 'density', the gradient of the density kernel (the only choice "
+      "whose pressure force conserves energy; see docs/stability.md); Mueller's 'spiky', "
+      "grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), which with poly6 densities creates energy in "
+      "violent flows and is unstable at h_ratio >= 2.5; or 'spiky_paper', the paper's eq. 15 "
+      "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
+    P("kernel", "normalise", "bool", "-", True,
+      "Divide the pressure-gradient kernel by its sum over the resting lattice, "
+      "G = -sum_j V y_j dW/dy (0.94 in 2D and 0.95 in 3D at h = 2 spacings with Wendland C2; "
+      "1 in the continuum limit): the discrete pressure gradient is then exact on the lattice, "
+      "and a resting column holds the hydrostatic pressure (docs/validation.md), as the "
+      "Morris viscosity is normalised on it. false: the kernel as written (the paper's)."),
+    P("kernel", "skin", "float", "-", 0.15,
+      "Verlet skin, as a fraction of h: the neighbour list holds the pairs closer than "
+      "(1 + skin) h and is rebuilt (grid, sort, search) only once two particles may have "
+      "moved skin h relative to each other since the last build (docs/physics.md), or after "
+      "a frame is written; in between each step "
+      "recomputes distances over the list. Results equal to round-off for any skin; 0 searches "
+      "every step (the paper's scheme). Larger skins rebuild less often but hold longer lists.",
+      lo=0.0, hi=1.0),
+    # eos
+    P("eos", "model", "str", "-", "tait",
+      "Equation of state: 'linear' p = k (rho - rho0) (the paper's eq. 11), or 'tait' "
+      "p = B ((rho/rho0)^gamma - 1), B = rho0 c^2 / gamma.", choices=("linear", "tait")),
+    P("eos", "k", "float", "m^2/s^2", AUTO,
+      "Stiffness of the linear EOS (p [Pa] = k [m^2/s^2] * (rho - rho0) [kg/m^3]; sound speed "
+      "sqrt(k)). Default sound_speed^2.", lo=0.0, lo_open=True),
+    P("eos", "sound_speed", "float", "m/s", AUTO,
+      "Speed of sound c (Tait), default 10 * sqrt(2 |g| H) with H the fluid height.",
+      lo=0.0, lo_open=True),
+    P("eos", "gamma", "float", "-", 7.0, "Tait exponent.", lo=1.0, hi=10.0),
+    P("eos", "clamp_negative", "bool", "-", True,
+      "Clamp negative pressure to zero. The summed density of a free-surface particle is "
+      "0.7-0.75 rho0 (its kernel is cut off), so without the clamp the surface is under a "
+      "large tension and a fluid at rest tears itself apart (docs/stability.md); false "
+      "only for a fluid without a free surface."),
+    # forces
+    P("forces", "pressure", "str", "-", "variational",
+      "Form of the pressure force: 'variational', a_i = -sum_j m (p_i/rho_i^2 + p_j/rho_j^2) "
+      "grad W_ij, the gradient of the elastic energy with summed densities, so it conserves "
+      "energy (Monaghan 1992; Price 2012); or 'sum', -sum_j m (p_i + p_j)/(rho_i rho_j) grad "
+      "W_ij (sphsim 0.1's form; with the paper's k halved, the paper's eq. 13), which creates "
+      "energy in sloshing flows (docs/stability.md).", choices=("variational", "sum")),
+    # viscosity
+    P("viscosity", "model", "str", "-", "none",
+      "Viscosity: 'none'; 'mueller', the paper's eqs. 17-18 with the viscosity Laplacian, "
+      "coefficient epsilon; 'morris', Morris et al. 1997 with kinematic viscosity nu "
+      "(converges to the Navier-Stokes viscous term).", choices=("none", "mueller", "morris")),
+    P("viscosity", "epsilon", "float", "Pa s", 0.0,
+      "Coefficient epsilon of the 'mueller' viscosity (a dynamic viscosity; see docs/physics.md "
+      "for its mapping to nu).", lo=0.0),
+    P("viscosity", "nu", "float", "m^2/s", 0.0, "Kinematic viscosity of the 'morris' model.", lo=0.0),
+    P("viscosity", "alpha", "float", "-", 0.1,
+      "Artificial viscosity (Monaghan 1992), added to any model: a_i += -sum_j m Pi_ij grad W_ij "
+      "between approaching particles (v_ij . r_ij < 0), Pi_ij = (-alpha c mu_ij + beta "
+      "mu_ij^2) / rho_ij, mu_ij = h v_ij . r_ij / (r_ij^2 + 0.01 h^2). The standard "
+      "dissipation of weakly compressible SPH: it damps the acoustic noise and the slow "
+      "instability of a resting free surface (docs/stability.md); 0.01-0.1 for free-surface "
+      "flows. 0 (with beta 0) leaves the term out of the compiled step.", lo=0.0, hi=10.0),
+    P("viscosity", "beta", "float", "-", 0.0,
+      "Quadratic coefficient of the artificial viscosity (for shocks; usually 0, or 2 alpha "
+      "in gas dynamics). With beta > 0 the sound limit of the time step counts 1.2 beta "
+      "|v|max too.", lo=0.0, hi=10.0),
+    # time
+    P("time", "duration", "float", "s", REQUIRED, "Scene time to simulate.", lo=0.0, lo_open=True),
+    P("time", "settle", "float", "s", 0.0,
+      "Scene time to settle the start before t = 0: steps with the velocities damped (x 0.98 "
+      "after each), so fluid at rest in its container finds the particles' own equilibrium "
+      "and then stays at rest (without it the free-surface layers of a resting tank move by "
+      "mm/s for seconds; docs/stability.md). Only for fluid that is at rest in its "
+      "container: a column meant to collapse collapses while settling. Emitters wait.",
+      lo=0.0, hi=1e3),
+    P("time", "dt", "float", "s", 0.0,
+      "Fixed time step; 0 means adaptive (CFL) stepping.", lo=0.0),
+    P("time", "cfl", "float", "-", 0.25,
+      "CFL factor for the sound, force and viscosity limits of the adaptive step "
+      "(also used to report the limits of a fixed step).", lo=0.0, hi=1.0, lo_open=True),
+    P("time", "dt_min", "float", "s", 1e-7,
+      "Smallest adaptive step; if the CFL limit falls below it the run stops as unstable.",
+      lo=0.0, lo_open=True),
+    P("time", "dt_max", "float", "s", 1e-2, "Largest adaptive step.", lo=0.0, lo_open=True),
+    # output
+    P("output", "path", "str", "-", "out.h5", "Output HDF5 file (relative to the working folder)."),
+    P("output", "interval", "float", "s", 0.02, "Scene time between frames.", lo=0.0, lo_open=True),
+    P("output", "fields", "list[str]", "-", ("position", "velocity", "density", "pressure", "id"),
+      "Fields written per frame (position is always written).", choices=FIELDS),
+    P("output", "precision", "str", "-", "float32", "Floating-point type of the stored fields.",
+      choices=("float32", "float64")),
+    P("output", "compression", "str", "-", "gzip", "HDF5 compression filter.",
+      choices=("gzip", "lzf", "none")),
+    P("output", "level", "int", "-", 1,
+      "gzip level. Particle fields compress little at any level (the dam break: zlib's "
+      "level 4 makes a 1.3 % smaller file than its level 1 and costs 20 % more writer "
+      "time); levels 1-3 use ISA-L's deflate, about 10x faster, for frames that fill whole "
+      "chunks (docs/output-format.md).", lo=0, hi=9),
+    # watch
+    P("watch", "max_speed", "float", "-", 3.0,
+      "Stop when a particle is faster than this many sound speeds.", lo=0.0, lo_open=True),
+    P("watch", "max_density_ratio", "float", "-", 3.0,
+      "Stop when a density exceeds this many rest densities.", lo=1.0, lo_open=True),
+    P("watch", "max_energy_growth", "float", "-", 0.25,
+      "Stop when the total energy (kinetic + potential + elastic) exceeds its start, plus what "
+      "emitters bring in, by this fraction (checked every 10 steps): the scheme is creating "
+      "energy, an explosion the speed and density limits may miss. 0 turns it off.", lo=0.0),
+    # block: [[block]]
+    P("block", "lo", "vec", "m", REQUIRED, "Low corner of a box filled with particles on a lattice."),
+    P("block", "hi", "vec", "m", REQUIRED, "High corner of the box."),
+    P("block", "velocity", "vec", "m/s", AUTO, "Initial velocity (default zero)."),
+    P("block", "jitter", "float", "-", 0.0,
+      "Random displacement of each particle, as a fraction of the spacing.", lo=0.0, hi=0.5),
+    P("block", "seed", "int", "-", 0, "Seed of the jitter.", lo=0),
+    P("block", "hydrostatic", "bool", "-", True,
+      "Start a block that rests on the floor (its low face on the domain's, along gravity) "
+      "with no velocity at hydrostatic equilibrium: each layer compressed to the density "
+      "whose pressure (eos) is the weight above it, as a column at rest before its release. "
+      "false: the plain lattice at rest density, which first sinks and rings."),
+    # emitter: [[emitter]]
+    P("emitter", "position", "vec", "m", REQUIRED, "Centre of the nozzle."),
+    P("emitter", "direction", "vec", "-", REQUIRED, "Direction of the stream (normalised)."),
+    P("emitter", "speed", "float", "m/s", REQUIRED, "Speed of emitted particles.", lo=0.0, lo_open=True),
+    P("emitter", "radius", "float", "m", REQUIRED, "Nozzle radius (half-width in 2D).", lo=0.0,
+      lo_open=True),
+    P("emitter", "rate", "float", "1/s", 0.0,
+      "Particles emitted per second; 0 means the rate at which the stream enters at rest density "
+      "(one nozzle layer every spacing/speed seconds).", lo=0.0),
+    P("emitter", "start", "float", "s", 0.0, "Time the stream starts.", lo=0.0),
+    P("emitter", "stop", "float", "s", 1e30, "Time the stream stops.", lo=0.0),
+    P("emitter", "max_particles", "int", "-", 10000, "Most particles this emitter adds.", lo=0,
+      hi=100_000_000),
+    # obstacle: [[obstacle]]
+    P("obstacle", "lo", "vec", "m", REQUIRED, "Low corner of a box that particles bounce off."),
+    P("obstacle", "hi", "vec", "m", REQUIRED, "High corner of the box."),
+)
+
+BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+
+
+def table_params(table: str) -> list[Param]:
+    return [p for p in PARAMS if p.table == table]
+
+
+def reference_markdown() -> str:
+    """The parameter reference page (docs/parameters.md), generated from PARAMS."""
+    lines = [
+        "# Scene parameters",
+        "",
+        "Generated from `sphsim/scene/params.py` by `sphsim params --markdown`; do not edit by hand.",
+        "",
+        "A scene is a TOML file. Tables `[scene]`, `[domain]`, `[gravity]`, `[fluid]`, `[kernel]`,",
+        "`[eos]`, `[viscosity]`, `[time]`, `[output]` and `[watch]` appear once; `[[block]]`,",
+        "`[[emitter]]` and `[[obstacle]]` may repeat. Any parameter can be overridden on the command",
+        "line with `--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",
+        "Unknown keys are rejected. 'dim-vector' values have `scene.dim` components; y is up.",
+        "",
+    ]
+    for table in SINGLE_TABLES + ARRAY_TABLES:
+        head = f"[[{table}]]" if table in ARRAY_TABLES else f"[{table}]"
+        lines += [f"## `{head}`", "", "| key | type | unit | default | range | meaning |",
+                  "|---|---|---|---|---|---|"]
+        for p in table_params(table):
+            kind = {"vec": "dim-vector", "bools": "dim bools"}.get(p.kind, p.kind)
+            cells = [f"`{p.key}`", kind, p.unit, p.default_text(), p.range_text(), p.meaning]
+            # a bare | would split the cell (choices read "linear | tait")
+            lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
