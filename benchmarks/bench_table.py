@@ -25,7 +25,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
-PAPER_TICKS_PHASES = ("density", "pressure", "pressure_force", "viscosity_force", "external",
+# the paper's functions (sums of the scheme's phases: sphsim.bench.speed.PAPER_PHASES)
+PAPER_TICKS_PHASES = ("density", "pressure", "pressure_force", "viscosity_force", "gravity",
                       "update")
 
 
@@ -91,7 +92,7 @@ def speed_markdown(doc: dict) -> str:
 
 
 def phases_markdown(doc: dict) -> str:
-    from sphsim.bench.speed import PAPER_TICKS, PHASES, TICK_MS
+    from sphsim.bench.speed import PAPER_PHASES, PAPER_TICKS, PHASES, TICK_MS
 
     rows = [r for r in doc["rows"] if not r.get("unstable") and r.get("density_ms") is not None]
     if not rows:
@@ -116,7 +117,7 @@ def phases_markdown(doc: dict) -> str:
             pap = PAPER_TICKS[r["particles_requested"]]
             cells, so, sp = [], 0.0, 0.0
             for k in PAPER_TICKS_PHASES:
-                ours = r[f"{k}_ms"] / TICK_MS
+                ours = sum(r[f"{u}_ms"] for u in PAPER_PHASES[k]) / TICK_MS
                 so += ours
                 sp += pap[k]
                 cells.append(f"{ours:,.0f} / {pap[k]:,}")

@@ -26,8 +26,7 @@ from pathlib import Path
 WORKLOAD = r"""
 import json, os, sys, time
 import numba
-from sphsim.scene.loader import load_scene
-from sphsim.solver.simulation import Simulation
+from sphsim import load_scene, Simulation  # the public API: the same in every revision
 n, steps, threads, warmup = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 numba.set_num_threads(threads)
 s = 0.2

@@ -10,7 +10,7 @@ import time
 import click
 
 from .version import __version__
-from .console import fail, friendly
+from .console import HELP, fail, friendly
 from .errors import InputError, OutputError, UnstableError
 
 
@@ -156,7 +156,7 @@ class LazyGroup(click.Group):
         return super().get_command(ctx, name)
 
 
-@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, context_settings=HELP)
 @click.version_option(__version__, prog_name="sphsim")
 def cli():
     """sphsim: fast, honest SPH fluid simulation.

@@ -16,6 +16,11 @@ import click
 
 from .errors import SphsimError
 
+# every command takes -h as well as --help, also when it runs on its own (click keeps the
+# help option of a command's first context: without this a command invoked alone first
+# lost -h for good)
+HELP = {"help_option_names": ["-h", "--help"]}
+
 
 def fail(e: SphsimError, hard: bool = False) -> None:
     """One line on stderr and the error's exit status; hard: leave without the

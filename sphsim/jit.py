@@ -42,11 +42,9 @@ def cache_dir() -> str:
 
 
 # Threads that wait at the end of a parallel loop spin briefly (GOMP_SPINCOUNT = 3,000
-# turns of libgomp's wait loop, for the short gaps between the passes of a step) and
-# then sleep. Spinning until the next loop (OMP_WAIT_POLICY=ACTIVE) keeps a core from the
-# thread that still works on a busy machine: 9.0 ms/step against 4.7 with 2 other
-# processes on the 2 cores; sleeping at once (PASSIVE) pays a wake-up per pass, 7-9 %
-# of a 10,000-particle step on a quiet machine (benchmarks/PERF_LOG.md, #6 and #18).
+# turns of libgomp's wait loop) and then sleep: spinning until the next loop keeps a core
+# from the thread still working on a busy machine, sleeping at once pays a wake-up per
+# pass (measurements: benchmarks/PERF_LOG.md, #6 and #18).
 # Set OMP_WAIT_POLICY or GOMP_SPINCOUNT to override.
 if "OMP_WAIT_POLICY" not in os.environ:
     os.environ.setdefault("GOMP_SPINCOUNT", "3000")

@@ -134,22 +134,34 @@ def cli():
     return invoke
 
 
+def _C(dim: int, c3: float, c2: float) -> float:
+    return c3 if dim == 3 else c2
+
+
 def kernel_w(name: str, dim: int, h: float, r2):
-    """Density kernel W(r) for squared distances r2 (zero for r >= h)."""
+    """Density kernel W(r) for squared distances r2 (zero for r >= h), written out from the
+    published formulas (not the package's), for brute-force checks."""
+    import math
+
     import numpy as np
 
-    from sphsim.physics.kernels import constants
-
-    c = constants(dim, h)
+    pi = math.pi
     r2 = np.asarray(r2, float)
     inside = r2 < h * h
+    q = np.sqrt(r2) / h
+    poly6 = _C(dim, 315 / (64 * pi * h**9), 4 / (pi * h**8))
     if name == "poly6":
-        w = c["poly6"] * (h * h - r2) ** 3
+        w = poly6 * (h * h - r2) ** 3
     elif name == "paper16":  # the paper's eq. 10 as printed, with the poly6 constant
-        w = c["poly6"] * np.maximum(h**1.6 - r2**0.8, 0.0) ** 4
+        w = poly6 * np.maximum(h**1.6 - r2**0.8, 0.0) ** 4
     elif name == "wendland":  # Wendland C2
-        q = np.sqrt(r2) / h
-        w = c["wendland"] * (1 - q) ** 4 * (1 + 4 * q)
+        w = _C(dim, 21 / (2 * pi * h**3), 7 / (pi * h**2)) * (1 - q) ** 4 * (1 + 4 * q)
+    elif name == "wendland_c4":  # Wendland C4 (Dehnen & Aly 2012, support h)
+        w = _C(dim, 495 / (32 * pi * h**3), 9 / (pi * h**2)) * (1 - q) ** 6 * (
+            1 + 6 * q + 35 / 3 * q * q)
+    elif name == "cubic":  # the cubic B-spline (Monaghan 1992), support h
+        f = np.where(q <= 0.5, 6 * (q**3 - q**2) + 1, 2 * (1 - q) ** 3)
+        w = _C(dim, 8 / (pi * h**3), 40 / (7 * pi * h**2)) * f
     else:
         raise KeyError(f"no reference formula for density kernel {name!r}: add one here")
     return np.where(inside, w, 0.0)
@@ -157,25 +169,34 @@ def kernel_w(name: str, dim: int, h: float, r2):
 
 def kernel_g(gradient: str, density: str, dim: int, h: float, r):
     """|grad W| (grad_i W_ij = -g r_ij / r) of kernel.gradient = `gradient` with
-    kernel.density = `density`, at distances r (zero for r >= h)."""
+    kernel.density = `density`, at distances r (zero for r >= h), from the published
+    formulas."""
+    import math
+
     import numpy as np
 
-    from sphsim.physics.kernels import constants
-
-    c = constants(dim, h)
+    pi = math.pi
     r = np.asarray(r, float)
+    q = r / h
+    spiky = _C(dim, 45 / (pi * h**6), 30 / (pi * h**5))
+    poly6 = _C(dim, 315 / (64 * pi * h**9), 4 / (pi * h**8))
     if gradient == "spiky":
-        g = c["spiky"] * (h - r) ** 2
+        g = spiky * (h - r) ** 2
     elif gradient == "spiky_paper":  # the paper's eq. 15 as printed
-        g = c["spiky"] * (h - r) ** 3
+        g = spiky * (h - r) ** 3
     elif gradient == "density":  # -dW/dr of the density kernel
         if density == "poly6":
-            g = 6 * c["poly6"] * r * (h * h - r * r) ** 2
+            g = 6 * poly6 * r * (h * h - r * r) ** 2
         elif density == "paper16":
-            g = 6.4 * c["poly6"] * r**0.6 * np.maximum(h**1.6 - r**1.6, 0.0) ** 3
+            g = 6.4 * poly6 * r**0.6 * np.maximum(h**1.6 - r**1.6, 0.0) ** 3
         elif density == "wendland":
-            q = r / h
-            g = 20 * c["wendland"] * q * (1 - q) ** 3 / h
+            g = 20 * _C(dim, 21 / (2 * pi * h**3), 7 / (pi * h**2)) * q * (1 - q) ** 3 / h
+        elif density == "wendland_c4":
+            g = 56 / 3 * _C(dim, 495 / (32 * pi * h**3), 9 / (pi * h**2)) * q * (1 + 5 * q) * (
+                1 - q) ** 5 / h
+        elif density == "cubic":
+            c = _C(dim, 8 / (pi * h**3), 40 / (7 * pi * h**2))
+            g = c * np.where(q <= 0.5, 6 * q * (2 - 3 * q), 6 * (1 - q) ** 2) / h
         else:
             raise KeyError(f"no reference gradient for density kernel {density!r}: add one here")
     else:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, read_frames, status_of
+from sphsim.physics import kernels
 from sphsim.scene.loader import load_scene
 from sphsim.solver.simulation import Simulation
 
@@ -57,12 +58,19 @@ def test_shipped_scene_starts_at_rest_density(path, cli):
     sc = load_scene(path, [f"block.{i}.hydrostatic=false" for i in range(len(load_scene(path).blocks))])
     res = cli("check", str(path))
     assert res.exit_code == 0 and "ok: the scene is valid" in res.stdout, res.output
-    if not sc.blocks or sc["kernel.density"] == "paper16":
-        return  # a stream starts empty; the paper's kernel is not normalised
     s = Simulation(sc).summary()
-    # particles inside the block (or against a mirror wall) see the whole lattice: exactly
-    # the rest density, to the solver precision (float32: 1e-6)
-    assert s["density_ratio"][2] == pytest.approx(1.0, abs=1e-5)
+    if not sc.blocks:  # a stream starts empty
+        assert s["particles"] == 0 and s["capacity"] > 0
+        return
+    # particles inside the block (or against a mirror wall) see the whole lattice: the
+    # density mass x the lattice sum, to the solver precision (float32: 1e-6); that is the
+    # rest density for the normalised kernels, whose mass is chosen so, and for the paper's
+    # scene, whose mass and rest density are as printed, 3.3 x it (docs/physics.md, 4.)
+    lattice = sc["fluid.mass"] * kernels.lattice_sum(sc.dim, sc["fluid.spacing"], sc["fluid.h"],
+                                                      sc["kernel.density"])
+    assert s["density_ratio"][2] == pytest.approx(lattice / sc["fluid.rest_density"], rel=1e-5)
+    if sc["kernel.density"] != "paper16":
+        assert s["density_ratio"][2] == pytest.approx(1.0, abs=1e-5)
     assert s["particles"] == sum(
         int(np.prod([np.floor((b - a) / sc["fluid.spacing"] + 1e-9) for a, b in zip(blk["lo"], blk["hi"])]))
         for blk in sc.blocks)

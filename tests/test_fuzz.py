@@ -31,7 +31,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import CONFIGS, read_frames, small_scene, status_of, toml_text, write_scene
+from conftest import (CONFIGS, assert_same_frames, read_frames, small_scene, status_of, toml_text,
+                      write_scene)
 from sphsim.errors import SceneError
 from sphsim.scene.params import ARRAY_TABLES, PARAMS, SINGLE_TABLES
 from sphsim.scene.loader import parse_scene
@@ -208,7 +209,7 @@ def loads_or_scene_error(text: str):
     # what loads is resolved and self-consistent
     lo, hi = sc["domain.lo"], sc["domain.hi"]
     assert all(math.isfinite(x) for x in lo + hi) and all(b > a for a, b in zip(lo, hi))
-    assert sc["fluid.spacing"] > 0 and sc["fluid.h"] >= sc["fluid.spacing"]
+    assert sc["fluid.spacing"] > 0 and sc["fluid.h"] > sc["fluid.spacing"]  # (h = spacing: none)
     assert math.isfinite(sc["fluid.mass"]) and sc["fluid.mass"] > 0
     assert math.isfinite(sc["eos.sound_speed"]) and sc["eos.sound_speed"] > 0
     return sc
@@ -546,7 +547,14 @@ def test_resume_from_a_damaged_file_is_refused_and_leaves_it_as_it_was(kind, goo
     before = bad.read_bytes()
     r = cli("run", scene, "--resume", bad, "-q", "--set", "time.duration=0.02")
     if kind == "zeroed-middle" and r.exit_code == 0:
-        pytest.skip("the zeroed bytes fell where nothing is read")  # nothing was damaged
+        # the zeroed bytes fell where resuming reads nothing: then it must have continued
+        # exactly as from the intact file, frame for frame (never a silent corruption)
+        clean = in_tmp / "clean.h5"
+        shutil.copy(good, clean)
+        assert cli("run", scene, "--resume", clean, "-q", "--set",
+                   "time.duration=0.02").exit_code == 0
+        assert_same_frames(read_frames(bad), read_frames(clean))
+        return
     assert r.exit_code == 2, (kind, r.output)
     msg = r.stderr.strip()
     assert len(msg.splitlines()) == 1 and msg.startswith("sphsim: error: "), msg

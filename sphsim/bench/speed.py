@@ -35,7 +35,15 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..solver.stepper import FUSED_PHASES, PHASES
+from ..console import HELP
+from ..physics.kernels import KERNELS
+from ..solver.scheme import Step
+from ..solver.wcsph import WCSPH
+
+# the units a step times (the scheme's declaration): each phase (the phased step), or each
+# of the production step's fused passes
+PHASES = WCSPH().units(phased=True)
+FUSED_PHASES = WCSPH().units(phased=False)
 
 # ---------------------------------------------------------------------------
 # the paper's figures (Zhang 2024, Figures 3 and 4): average time per call in
@@ -46,19 +54,24 @@ PAPER_TICKS = {
     # N: neighbour search (fused with density), pressure calculation, pressure force,
     #    viscosity force, external forces, particle update
     500: dict(density=17960, pressure=50, pressure_force=3322, viscosity_force=3651,
-              external=67, update=1191),
+              gravity=67, update=1191),
     1000: dict(density=58287, pressure=100, pressure_force=8913, viscosity_force=9915,
-               external=133, update=2349),
+               gravity=133, update=2349),
     1500: dict(density=116800, pressure=159, pressure_force=16141, viscosity_force=17948,
-               external=196, update=4066),
+               gravity=196, update=4066),
     2000: dict(density=190119, pressure=210, pressure_force=24005, viscosity_force=26793,
-               external=261, update=5421),
+               gravity=261, update=5421),
     2500: dict(density=282017, pressure=260, pressure_force=34745, viscosity_force=38872,
-               external=325, update=7754),
+               gravity=325, update=7754),
 }
-PAPER_NAMES = dict(grid="(grid)", density="Neighbour Search", pressure="Pressure Calculation",
+PAPER_NAMES = dict(density="Neighbour Search", pressure="Pressure Calculation",
                    pressure_force="Pressure Force", viscosity_force="Viscosity Force",
-                   external="External Forces", update="Particle Update")
+                   gravity="External Forces", update="Particle Update")
+# the paper's functions as sums of the scheme's phases: its neighbour search is the lists and
+# the density (fused in its Algorithm 1), its particle update the update, walls and watch
+PAPER_PHASES = dict(density=("lists", "density"), pressure=("pressure",),
+                    pressure_force=("pressure_force",), viscosity_force=("viscosity_force",),
+                    gravity=("gravity",), update=("update", "walls", "watch"))
 
 DEFAULT_STEP = 500  # the paper's Section 4.3 steps particle counts by 500
 
@@ -307,18 +320,13 @@ PROBE_WALL = 60.0  # s: the longest untimed run that looks for the lists' rebuil
 
 
 def _step_untimed(st, dt_rule):
-    """The production Stepper.step without its per-phase clock reads: the same
-    passes in the same order. Checked against Stepper.step (bit-identical state
-    after one step from the same state) before it is used."""
-    n, prm = st.n, st.prm
-    build = st.stale
-    if build:
-        st.build_grid()
-    st.density(build)
-    amax2, vmax2 = st.forces()
-    dt = dt_rule(float(amax2), float(vmax2))
-    nbad = st.update(dt)
-    return dt, nbad
+    """The production Stepper.step without its per-unit clock reads: the same units in the
+    same order. Checked against Stepper.step (bit-identical state after one step from the
+    same state) before it is used."""
+    step = Step(dt_rule)
+    for _, run in st._units:
+        run(st, step)
+    return step.dt, step.nbad
 
 
 def untimed_matches(sim) -> bool:
@@ -748,8 +756,8 @@ def fused_table(rows: list[dict]) -> str:
 
 
 def phase_table(rows: list[dict]) -> str:
-    short = dict(grid="grid", density="density", pressure="press", pressure_force="p_force",
-                 viscosity_force="v_force", external="extern", update="update")
+    short = dict(pressure="press", pressure_force="p_force", viscosity_force="v_force",
+                 gravity="gravity")
     head = (f"{'N':>9} {'thr':>3} " + " ".join(f"{short.get(k, k):>8}" for k in PHASES)
             + f" {'output':>8} {'out/frm':>8} {'sum/step':>8} {'x prod':>6}")
     lines = ["the paper's phases (separate passes), ms/step", head]
@@ -777,7 +785,7 @@ def paper_table(rows: list[dict]) -> str:
             by_req.setdefault(r["particles_requested"], r)  # the first thread count
     if not by_req:
         return ""
-    cols = [k for k in PHASES if k != "grid"]
+    cols = list(PAPER_PHASES)
     lines = ["the paper's phases in ticks (1 tick = 1e-5 ms): sphsim / Zhang 2024 Figs. 3-4 "
              "(paper / sphsim)",
              f"{'N':>6} {'(exact)':>7} " + " ".join(f"{k:>22}" for k in cols + ["sum"])]
@@ -785,17 +793,17 @@ def paper_table(rows: list[dict]) -> str:
         pap = PAPER_TICKS[req]
         cells, s_ours, s_pap = [], 0.0, 0.0
         for k in cols:
-            ours = r[f"{k}_ms"] / TICK_MS
+            ours = sum(r[f"{u}_ms"] for u in PAPER_PHASES[k]) / TICK_MS
             p = pap[k]
             s_ours += ours
             s_pap += p
             cells.append(f"{ours:.0f}/{p:.0f} ({p / ours:.2g}x)" if ours > 0 else f"-/{p:.0f}")
         cells.append(f"{s_ours:.0f}/{s_pap:.0f} ({s_pap / s_ours:.2g}x)")
         lines.append(f"{req:>6} {r['particles']:>7} " + " ".join(f"{c:>22}" for c in cells))
-    lines.append("sphsim's grid phase (binning and reordering; not in the paper's tables) is left "
-                 "out; the paper's 'Neighbour Search' is its fused search + density, sphsim's "
-                 "density. The paper says 1 tick = 1e-5 ms; a .NET Stopwatch tick is usually "
-                 "100 ns = 1e-4 ms, which would make the paper's times 10x longer.")
+    lines.append("the paper's 'Neighbour Search' is its fused search + density, sphsim's lists "
+                 "and density; its 'Particle Update' sphsim's update, walls and watch. The paper "
+                 "says 1 tick = 1e-5 ms; a .NET Stopwatch tick is usually 100 ns = 1e-4 ms, which "
+                 "would make the paper's times 10x longer.")
     return "\n".join(lines)
 
 
@@ -889,7 +897,7 @@ ACCURACY_KNOBS = [
     ("fluid.h_ratio", "=", [1.5, 2.0, 2.5, 3.0]),
     ("eos.sound_speed", "x", [0.5, 2.0]),
     ("scene.precision", "=", ["float32", "float64"]),
-    ("kernel.density", "=", ["wendland", "poly6", "paper16"]),
+    ("kernel.density", "=", list(KERNELS.names())),
     ("kernel.gradient", "=", ["density", "spiky", "spiky_paper"]),
 ]
 QUICK_KNOBS = [("time.cfl", "=", [0.5]), ("fluid.spacing", "x", [2.0])]  # no new compilation
@@ -1182,7 +1190,7 @@ def _check_out(path: str | None, what: str) -> None:
             raise click.BadParameter(f"{path}: the folder {folder} does not exist", param_hint=what)
 
 
-@click.command("bench")
+@click.command("bench", context_settings=HELP)
 @click.option("--particles", "-n", "counts", type=CountsType(), default="500..10000",
               show_default=True,
               help="Particle counts: A..B (step 500, as the paper's Section 4.3), A..B:STEP, "

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from .reader import Run, open_run
-from ..console import friendly, note, progress_bar
+from ..console import HELP, friendly, note, progress_bar
 from .files import check_folder, write_atomically
 
 FORMATS = ("vtu", "vtp")
@@ -97,7 +97,7 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
     return pvd
 
 
-@click.command("export")
+@click.command("export", context_settings=HELP)
 @click.argument("path")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="vtu", show_default=True,
               help="vtu (unstructured grid) or vtp (polydata)")

@@ -1,132 +1,395 @@
-"""Smoothing kernels (after Mueller et al. 2003) as small pure functions.
+"""Smoothing kernels and their gradients: the registries KERNELS (density kernels) and
+GRADIENTS (pressure-gradient kernels: every density kernel's own gradient, and Mueller's
+spiky ones).
 
-All kernels have compact support radius h (Mueller's convention: h is the
-neighbour radius, not half of it). Each is a scalar function of r^2 or r and
-of a constant C that depends on h and the dimension (`constants`). They run
-both jitted (inside the passes) and from plain Python (tests, docs).
+Every kernel has compact support radius h (Mueller's convention: h is the neighbour radius,
+W = 0 for r >= h; q = r / h). An entry holds, side by side:
+- `constant(dim, h)`: the normalisation C of W = C f(q), [1/m^dim];
+- `w(r2, c)`: f, jitted, the function the density passes call (through `w` below) for a
+  squared distance r2 [m^2], with `c` the numbers of `w_constants(dim, h)` in the solver's
+  precision (a Python number there would make a float32 pass compute in float64);
+- `grad(r, g)`: |grad W| / r [1/m^(dim+2)], jitted, what the force passes call, with `g` from
+  `grad_constants(dim, h)` (C included);
+- `density_terms(r2, h, dim)` and `magnitude(r, h, dim)`: the same W and |grad W| on numpy
+  arrays, for the sums over a resting lattice (the particle mass, the lattice factors) and
+  the tests; tests/physics/test_kernels.py holds each entry's two forms against each other,
+  against the exact integrals and against finite differences.
 
 Constants: ../shared/reference/mueller2003_kernel_constants.csv.
-- poly6      W = C (h^2 - r^2)^3,          C = 315/(64 pi h^9) (3D), 4/(pi h^8) (2D)
-- paper16    W = C (h^1.6 - r^1.6)^4,      C = 315/(64 pi h^9): the paper's eq. 10 as printed;
-             it is not normalised (its integral is not 1, see `paper16_integral`), the
-             2D variant uses the 2D poly6 constant.
-- wendland   W = C (1 - q)^4 (1 + 4 q), q = r/h, C = 21/(2 pi h^3) (3D), 7/(pi h^2) (2D):
-             Wendland's C2 kernel (Wendland 1995; Dehnen & Aly 2012). Its Fourier transform is
-             positive, so with its own gradient it has no pairing instability; the default.
-- spiky      grad W = -G(r) r_vec / r,     G = C (h - r)^2, C = 45/(pi h^6) (3D), 30/(pi h^5) (2D)
-- spiky_paper G = C (h - r)^3: the paper's eq. 15 as printed (not the derivative of a kernel).
-- density    G = -dW/dr of the density kernel itself: poly6 6 C r (h^2 - r^2)^2, paper16
-             6.4 C r^0.6 (h^1.6 - r^1.6)^3 (C the density kernel's constant). Only this
-             pairing makes the pressure force the gradient of the elastic energy, so the
-             pressure force conserves energy; spiky with poly6 does not (docs/stability.md).
-- viscosity  lap W = C (h - r),            C = 45/(pi h^6) (3D); 2D: 20/(pi h^5), the 3D shape
-             with the 2D kernel normalisation (the exact 2D Laplacian is not linear).
+- poly6        W = C (h^2 - r^2)^3, C = 315/(64 pi h^9) (3D), 4/(pi h^8) (2D) (Mueller 2003)
+- paper16      W = C (h^1.6 - r^1.6)^4, C = poly6's: the paper's eq. 10 as printed; it is not
+               normalised (its integral is not 1, see `paper16_integral`)
+- wendland     W = C (1 - q)^4 (1 + 4 q), C = 21/(2 pi h^3) (3D), 7/(pi h^2) (2D): Wendland's
+               C2 (Wendland 1995; Dehnen & Aly 2012); its Fourier transform is positive, so
+               with its own gradient it has no pairing instability; the default
+- wendland_c4  W = C (1 - q)^6 (1 + 6 q + 35/3 q^2), C = 495/(32 pi h^3) (3D), 9/(pi h^2) (2D)
+- cubic        the cubic B-spline (Monaghan & Lattanzio 1985, Monaghan 1992; SPlisHSPlasH's
+               default): W = C (1 - 6 q^2 + 6 q^3) for q <= 1/2, 2 C (1 - q)^3 for q > 1/2,
+               C = 8/(pi h^3) (3D), 40/(7 pi h^2) (2D)
+- spiky        grad W = -G(r) r_vec / r, G = C (h - r)^2, C = 45/(pi h^6) (3D), 30/(pi h^5) (2D)
+- spiky_paper  G = C (h - r)^3: the paper's eq. 15 as printed (not the derivative of a kernel)
+Only a density kernel's own gradient makes the pressure force the gradient of the elastic
+energy, so that it conserves energy (spiky with poly6 does not: docs/stability.md).
+
+To add a kernel: a class here registered in KERNELS and GRADIENTS (its own gradient), its
+reference formula and integral in the tests; the scene, `--set`, `sphsim params` and
+`bench --accuracy` take its name from the registry.
 """
+
+from __future__ import annotations
 
 import math
 
 import numpy as np
 
-from ..jit import jit
+from ..jit import inline
+from .registry import Registry
 
-DENSITY_KERNELS = ("poly6", "paper16", "wendland")
-GRADIENT_KERNELS = ("spiky", "spiky_paper", "density")
+KERNELS = Registry("kernel", "density kernel W: rho_i = sum_j m W(r_ij)")
+GRADIENTS = Registry("gradient", "pressure-gradient kernel: |grad W| / r")
+PI = math.pi
 
 
-def constants(dim: int, h: float) -> dict:
-    """Kernel constants for support radius h [m] in `dim` dimensions."""
-    pi = math.pi
+class Kernel:
+    """The interface of a density kernel (see the module docstring)."""
+
+    name = ""
+    title = ""
+    vector = False  # solver/simd.py's density and force blocks implement it (Wendland C2)
+
+    @staticmethod
+    def constant(dim: int, h: float) -> float:
+        raise NotImplementedError
+
+    @staticmethod
+    def w_constants(dim: int, h: float) -> tuple:
+        raise NotImplementedError
+
+    @staticmethod
+    def grad_constants(dim: int, h: float) -> tuple:
+        """g for grad; its last number is the factor the whole gradient scales with (the
+        solver divides it by the gradient's lattice factor: kernel.normalise)."""
+        raise NotImplementedError
+
+
+def _dim_constant(dim: int, c3: float, c2: float, h: float) -> float:
     if dim == 3:
-        return dict(poly6=315.0 / (64.0 * pi * h**9), spiky=45.0 / (pi * h**6),
-                    wendland=21.0 / (2.0 * pi * h**3),
-                    spiky_paper=45.0 / (pi * h**6), visc=45.0 / (pi * h**6))
+        return c3
     if dim == 2:
-        return dict(poly6=4.0 / (pi * h**8), spiky=30.0 / (pi * h**5),
-                    wendland=7.0 / (pi * h**2),
-                    spiky_paper=30.0 / (pi * h**5), visc=20.0 / (pi * h**5))
+        return c2
     raise ValueError(f"dim must be 2 or 3, got {dim}")
 
 
-@jit
-def w_poly6(r2, h2, c):
-    d = h2 - r2
-    return c * d * d * d
+@KERNELS.register
+@GRADIENTS.register
+class Poly6(Kernel):
+    name = "poly6"
+    title = "Mueller's poly6, C (h^2 - r^2)^3"
+
+    @staticmethod
+    def constant(dim, h):
+        return _dim_constant(dim, 315.0 / (64.0 * PI * h**9), 4.0 / (PI * h**8), h)
+
+    @staticmethod
+    def w_constants(dim, h):
+        return (h * h, 0.0)
+
+    @staticmethod
+    @inline
+    def w(r2, c):
+        h2, zero = c[0], c[1]
+        d = max(h2 - r2, zero)  # branch-free: most candidates fall outside h
+        return d * d * d
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (h * h, 0.0, 6 * Poly6.constant(dim, h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        """6 C (h^2 - r^2)^2: no division."""
+        h2, zero, gp6 = g[0], g[1], g[2]
+        d = max(h2 - r * r, zero)
+        return gp6 * d * d
+
+    @staticmethod
+    def density_terms(r2, h, dim):
+        return Poly6.constant(dim, h) * (h * h - r2) ** 3
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        return 6.0 * Poly6.constant(dim, h) * r * (h * h - r * r) ** 2
 
 
-@jit
-def w_paper16(r2, h16, c):
-    # (h^1.6 - r^1.6)^4 with r^1.6 = (r^2)^0.8
-    d = h16 - r2 ** 0.8
-    d2 = d * d
-    return c * d2 * d2
+@KERNELS.register
+@GRADIENTS.register
+class Paper16(Kernel):
+    name = "paper16"
+    title = "the paper's eq. 10 as printed, 315/(64 pi h^9) (h^1.6 - r^1.6)^4 (not normalised)"
+
+    @staticmethod
+    def constant(dim, h):
+        return Poly6.constant(dim, h)
+
+    @staticmethod
+    def w_constants(dim, h):
+        return (h * h, h**1.6, 0.8, 0.0)
+
+    @staticmethod
+    @inline
+    def w(r2, c):
+        h2, h16, p08, zero = c[0], c[1], c[2], c[3]
+        if r2 < h2:  # (h^1.6 - r^1.6)^4 with r^1.6 = (r^2)^0.8
+            d = h16 - r2 ** p08
+            d2 = d * d
+            return d2 * d2
+        return zero
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (h**1.6, 0.8, 0.3, 6.4 * Paper16.constant(dim, h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        """6.4 C r^0.6 (h^1.6 - r^1.6)^3 / r."""
+        h16, p08, p03, g64 = g[0], g[1], g[2], g[3]
+        r2 = r * r
+        d = h16 - r2 ** p08
+        return g64 * r2 ** p03 * d * d * d / r
+
+    @staticmethod
+    def density_terms(r2, h, dim):
+        return Paper16.constant(dim, h) * (h**1.6 - r2**0.8) ** 4
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        return 6.4 * Paper16.constant(dim, h) * r**0.6 * (h**1.6 - r**1.6) ** 3
 
 
-@jit
-def g_spiky(r, h, c):
-    """|grad W| of the spiky kernel; grad W = -g_spiky * r_vec / r."""
-    d = h - r
-    return c * d * d
+@KERNELS.register
+@GRADIENTS.register
+class WendlandC2(Kernel):
+    name = "wendland"
+    title = "Wendland's C2, C (1 - q)^4 (1 + 4 q)"
+    vector = True
 
+    @staticmethod
+    def constant(dim, h):
+        return _dim_constant(dim, 21.0 / (2.0 * PI * h**3), 7.0 / (PI * h**2), h)
 
-@jit
-def g_spiky_paper(r, h, c):
-    d = h - r
-    return c * d * d * d
+    @staticmethod
+    def w_constants(dim, h):
+        return (h * h, 1 / (h * h), 1.0, 4.0)
 
+    @staticmethod
+    @inline
+    def w(r2, c):
+        """(1 - q)^4 (1 + 4 q), branch-free: q = 1 beyond h."""
+        h2, ih2, one, four = c[0], c[1], c[2], c[3]
+        q = np.sqrt(min(r2, h2) * ih2)
+        d = one - q
+        d2 = d * d
+        return d2 * d2 * (one + four * q)
 
-@jit
-def g_poly6(r, h2, c):
-    """|grad W| of poly6 (c: the poly6 constant)."""
-    d = h2 - r * r
-    return 6.0 * c * r * d * d
+    @staticmethod
+    def grad_constants(dim, h):
+        return (1 / h, 1.0, 20 * WendlandC2.constant(dim, h) / (h * h))
 
+    @staticmethod
+    @inline
+    def grad(r, g):
+        """20 C (1 - q)^3 / h^2: no division."""
+        ih, one, gw4 = g[0], g[1], g[2]
+        q = min(r * ih, one)
+        d = one - q
+        return gw4 * d * d * d
 
-@jit
-def g_paper16(r, h16, c):
-    """|grad W| of the paper's eq. 10 kernel (c: its constant)."""
-    d = h16 - (r * r) ** 0.8
-    return 6.4 * c * (r * r) ** 0.3 * d * d * d
+    @staticmethod
+    def density_terms(r2, h, dim):
+        q = np.sqrt(r2) / h
+        return WendlandC2.constant(dim, h) * (1 - q) ** 4 * (1 + 4 * q)
 
-
-@jit
-def w_wendland(r2, h, c):
-    """Wendland C2: c (1 - q)^4 (1 + 4 q), q = r / h (zero for r >= h)."""
-    q = min(np.sqrt(r2) / h, 1.0)
-    d = 1.0 - q
-    d2 = d * d
-    return c * d2 * d2 * (1.0 + 4.0 * q)
-
-
-@jit
-def g_wendland(r, h, c):
-    """|grad W| of Wendland C2: 20 c q (1 - q)^3 / h."""
-    q = min(r / h, 1.0)
-    d = 1.0 - q
-    return 20.0 * c * q * d * d * d / h
-
-
-@jit
-def lap_visc(r, h, c):
-    return c * (h - r)
-
-
-def grad_magnitude(dim: int, h: float, r, density: str, gradient: str):
-    """|grad W|(r) (numpy) of a pressure-gradient choice: 'spiky', 'spiky_paper', or
-    'density' (the gradient of the density kernel `density`)."""
-    import numpy as np
-
-    c = constants(dim, h)
-    r = np.asarray(r, float)
-    if gradient == "spiky":
-        return c["spiky"] * (h - r) ** 2
-    if gradient == "spiky_paper":
-        return c["spiky_paper"] * (h - r) ** 3
-    if density == "wendland":
+    @staticmethod
+    def magnitude(r, h, dim):
         q = r / h
-        return 20.0 * c["wendland"] * q * (1 - q) ** 3 / h
-    if density == "paper16":
-        return 6.4 * c["poly6"] * r**0.6 * (h**1.6 - r**1.6) ** 3
-    return 6.0 * c["poly6"] * r * (h * h - r * r) ** 2
+        return 20.0 * WendlandC2.constant(dim, h) * q * (1 - q) ** 3 / h
+
+
+@KERNELS.register
+@GRADIENTS.register
+class WendlandC4(Kernel):
+    name = "wendland_c4"
+    title = "Wendland's C4, C (1 - q)^6 (1 + 6 q + 35/3 q^2)"
+
+    @staticmethod
+    def constant(dim, h):
+        return _dim_constant(dim, 495.0 / (32.0 * PI * h**3), 9.0 / (PI * h**2), h)
+
+    @staticmethod
+    def w_constants(dim, h):
+        return (h * h, 1 / (h * h), 1.0, 6.0, 35.0 / 3.0)
+
+    @staticmethod
+    @inline
+    def w(r2, c):
+        h2, ih2, one, six, c35 = c[0], c[1], c[2], c[3], c[4]
+        q = np.sqrt(min(r2, h2) * ih2)
+        d = one - q
+        d2 = d * d
+        return d2 * d2 * d2 * (one + q * (six + c35 * q))
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (1 / h, 1.0, 5.0, 56.0 * WendlandC4.constant(dim, h) / (3.0 * h * h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        """56/3 C (1 + 5 q) (1 - q)^5 / h^2: no division."""
+        ih, one, five, g56 = g[0], g[1], g[2], g[3]
+        q = min(r * ih, one)
+        d = one - q
+        d2 = d * d
+        return g56 * (one + five * q) * d2 * d2 * d
+
+    @staticmethod
+    def density_terms(r2, h, dim):
+        q = np.sqrt(r2) / h
+        return WendlandC4.constant(dim, h) * (1 - q) ** 6 * (1 + 6 * q + 35 / 3 * q * q)
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        q = r / h
+        return 56.0 / 3.0 * WendlandC4.constant(dim, h) * q * (1 + 5 * q) * (1 - q) ** 5 / h
+
+
+@KERNELS.register
+@GRADIENTS.register
+class CubicSpline(Kernel):
+    name = "cubic"
+    title = "the cubic B-spline (Monaghan 1992), C (1 - 6 q^2 + 6 q^3) | 2 C (1 - q)^3"
+
+    @staticmethod
+    def constant(dim, h):
+        return _dim_constant(dim, 8.0 / (PI * h**3), 40.0 / (7.0 * PI * h**2), h)
+
+    @staticmethod
+    def w_constants(dim, h):
+        return (h * h, 1 / (h * h), 1.0, 0.5, 2.0, 6.0)
+
+    @staticmethod
+    @inline
+    def w(r2, c):
+        h2, ih2, one, half, two, six = c[0], c[1], c[2], c[3], c[4], c[5]
+        q = np.sqrt(min(r2, h2) * ih2)  # q = 1 beyond h: 2 (1 - q)^3 = 0
+        d = one - q
+        if q < half:
+            return one - six * q * q * d
+        return two * d * d * d
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (1 / h, 1.0, 0.5, 2.0, 3.0, 6.0 * CubicSpline.constant(dim, h) / (h * h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        """6 C / h^2 (2 - 3 q) for q < 1/2, 6 C / h^2 (1 - q)^2 / q beyond (q >= 1/2)."""
+        ih, one, half, two, three, g6 = g[0], g[1], g[2], g[3], g[4], g[5]
+        q = min(r * ih, one)
+        if q < half:
+            return g6 * (two - three * q)
+        d = one - q
+        return g6 * d * d / q
+
+    @staticmethod
+    def density_terms(r2, h, dim):
+        q = np.sqrt(r2) / h
+        f = np.where(q < 0.5, 1 - 6 * q * q + 6 * q**3, 2 * np.maximum(1 - q, 0.0) ** 3)
+        return CubicSpline.constant(dim, h) * f
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        q = r / h
+        f = np.where(q < 0.5, 6 * q * (2 - 3 * q), 6 * np.maximum(1 - q, 0.0) ** 2)
+        return CubicSpline.constant(dim, h) * f / h
+
+
+@GRADIENTS.register
+class Spiky:
+    name = "spiky"
+    title = "Mueller's spiky gradient, C (h - r)^2"
+
+    @staticmethod
+    def constant(dim, h):
+        return _dim_constant(dim, 45.0 / (PI * h**6), 30.0 / (PI * h**5), h)
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (h, Spiky.constant(dim, h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        h, cg = g[0], g[1]
+        d = h - r
+        return cg * d * d / r
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        return Spiky.constant(dim, h) * (h - r) ** 2
+
+
+@GRADIENTS.register
+class SpikyPaper:
+    name = "spiky_paper"
+    title = "the paper's eq. 15 as printed, C (h - r)^3 (not the gradient of a kernel)"
+
+    @staticmethod
+    def constant(dim, h):
+        return Spiky.constant(dim, h)
+
+    @staticmethod
+    def grad_constants(dim, h):
+        return (h, SpikyPaper.constant(dim, h))
+
+    @staticmethod
+    @inline
+    def grad(r, g):
+        h, cg = g[0], g[1]
+        d = h - r
+        return cg * d * d * d / r
+
+    @staticmethod
+    def magnitude(r, h, dim):
+        return SpikyPaper.constant(dim, h) * (h - r) ** 3
+
+
+# what the passes call: w(TERMS, r2, c), grad(TERMS, r, g) (TERMS "... kernel=NAME gradient=NAME")
+w = KERNELS.function("w", 2)
+grad = GRADIENTS.function("grad", 2)
+# the viscosity's gradient (the pressure force's, but spiky for "spiky_paper", not a gradient)
+viscous_grad = GRADIENTS.function("grad", 2, key="viscous_gradient")
+
+GRADIENT_CHOICES = ("density", "spiky", "spiky_paper")  # kernel.gradient: "density" = its own
+
+
+def gradient_name(kernel: str, gradient: str) -> str:
+    """The GRADIENTS entry of kernel.density = kernel, kernel.gradient = gradient."""
+    return kernel if gradient == "density" else gradient
+
+
+def viscous_gradient_name(kernel: str, gradient: str) -> str:
+    """The gradient the Morris viscosity takes: the pressure force's, but a true gradient
+    (spiky for the paper's eq. 15)."""
+    name = gradient_name(kernel, gradient)
+    return "spiky" if name == "spiky_paper" else name
+
+
+# ---------------------------------------------------------------------------
+# sums over a resting lattice
 
 
 def lattice_neighbour_offsets(dim: int, spacing: float, h: float):
@@ -141,6 +404,23 @@ def lattice_neighbour_offsets(dim: int, spacing: float, h: float):
     return x[keep], r[keep]
 
 
+def lattice_sum(dim: int, spacing: float, h: float, kernel: str = "poly6") -> float:
+    """sum_j W(|x_j|) over a square/cubic lattice of the given spacing, itself
+    included: the density of a resting lattice of unit-mass particles [1/m^dim]."""
+    m = int(math.ceil(h / spacing))
+    r = np.arange(-m, m + 1) * spacing
+    g = np.meshgrid(*([r] * dim), indexing="ij")
+    r2 = sum(x * x for x in g).ravel()
+    r2 = r2[r2 < h * h]
+    return float(np.sum(KERNELS[kernel].density_terms(r2, h, dim)))
+
+
+def grad_magnitude(dim: int, h: float, r, density: str, gradient: str):
+    """|grad W|(r) (numpy) of kernel.gradient = gradient ("density": that of the density
+    kernel `density`)."""
+    return GRADIENTS[gradient_name(density, gradient)].magnitude(np.asarray(r, float), h, dim)
+
+
 def morris_lattice_factor(dim: int, spacing: float, h: float, density: str = "wendland",
                           gradient: str = "density") -> float:
     """K = sum_j V y_j^2 |grad W|(r_j) r_j / (r_j^2 + 0.01 h^2) over a resting square/cubic
@@ -151,7 +431,7 @@ def morris_lattice_factor(dim: int, spacing: float, h: float, density: str = "we
     start-up Poiseuille flow converges to the analytic solution (docs/validation.md)."""
     x, r = lattice_neighbour_offsets(dim, spacing, h)
     V = 1.0 / lattice_sum(dim, spacing, h, density)
-    G = grad_magnitude(dim, h, r, density, "spiky" if gradient == "spiky_paper" else gradient)
+    G = GRADIENTS[viscous_gradient_name(density, gradient)].magnitude(r, h, dim)
     return float(np.sum(V * x[:, 1] ** 2 * G * r / (r * r + 0.01 * h * h)))
 
 
@@ -171,30 +451,6 @@ def gradient_lattice_factor(dim: int, spacing: float, h: float, density: str = "
 
 def paper16_integral(dim: int, h: float, n: int = 20000) -> float:
     """Integral of the paper's eq. 10 kernel over its support (1 would be normalised)."""
-    c = constants(dim, h)["poly6"]
-    total = 0.0
-    dr = h / n
-    for k in range(n):
-        r = (k + 0.5) * dr
-        shell = 4 * math.pi * r * r if dim == 3 else 2 * math.pi * r
-        total += w_paper16.py_func(r * r, h**1.6, c) * shell * dr
-    return total
-
-
-def lattice_sum(dim: int, spacing: float, h: float, kernel: str = "poly6") -> float:
-    """sum_j W(|x_j|) over a square/cubic lattice of the given spacing, itself
-    included: the density of a resting lattice of unit-mass particles [1/m^dim]."""
-    import numpy as np
-
-    c = constants(dim, h)["poly6"]
-    m = int(math.ceil(h / spacing))
-    r = np.arange(-m, m + 1) * spacing
-    g = np.meshgrid(*([r] * dim), indexing="ij")
-    r2 = sum(x * x for x in g).ravel()
-    r2 = r2[r2 < h * h]
-    if kernel == "paper16":
-        return float(np.sum(c * (h**1.6 - r2**0.8) ** 4))
-    if kernel == "wendland":
-        q = np.sqrt(r2) / h
-        return float(np.sum(constants(dim, h)["wendland"] * (1 - q) ** 4 * (1 + 4 * q)))
-    return float(np.sum(c * (h * h - r2) ** 3))
+    r = (np.arange(n) + 0.5) * (h / n)
+    shell = 4 * math.pi * r * r if dim == 3 else 2 * math.pi * r
+    return float(np.sum(Paper16.density_terms(r * r, h, dim) * shell) * (h / n))

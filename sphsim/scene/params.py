@@ -14,6 +14,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ..physics.eos import EOS
+from ..physics.kernels import GRADIENT_CHOICES, KERNELS
+from ..physics.pressure import PRESSURE_FORMS
+from ..physics.viscosity import VISCOSITIES
+
+
+def _titles(registry) -> str:
+    """'name' (title); ... for every entry of a registry (the choices' meanings)."""
+    return "; ".join(f"'{e.name}', {e.title}" for e in registry)
+
 REQUIRED = object()  # marker: no default, the scene must give it
 AUTO = None  # marker: default computed from other parameters (documented)
 
@@ -108,17 +118,16 @@ PARAMS: tuple[Param, ...] = (
       "Radius to draw particles with (default spacing / 2); display only.", lo=0.0, lo_open=True),
     # kernel
     P("kernel", "density", "str", "-", "wendland",
-      "Density kernel: Wendland's C2, 21/(2 pi h^3) (1 - q)^4 (1 + 4 q), q = r/h (3D; 2D "
-      "7/(pi h^2)), free of the pairing instability (the default; see docs/stability.md); "
-      "Mueller's 'poly6' (normalised); or 'paper16', the paper's eq. 10 "
-      "315/(64 pi h^9) (h^1.6 - d^1.6)^4 exactly as printed (not normalised).",
-      choices=("wendland", "poly6", "paper16")),
+      "Density kernel W, support radius h (q = r/h): " + _titles(KERNELS) + ". Wendland's C2 "
+      "is free of the pairing instability (the default; docs/stability.md); 'paper16' is the "
+      "paper's eq. 10 exactly as printed (not normalised). Constants and references: "
+      "docs/physics.md.", choices=KERNELS.names()),
     P("kernel", "gradient", "str", "-", "density",
       "Pressure-gradient kernel: 'density', the gradient of the density kernel (the only choice "
       "whose pressure force conserves energy; see docs/stability.md); Mueller's 'spiky', "
       "grad W = -45/(pi h^6) (h-r)^2 r_hat (3D), which with poly6 densities creates energy in "
       "violent flows and is unstable at h_ratio >= 2.5; or 'spiky_paper', the paper's eq. 15 "
-      "with (h-r)^3.", choices=("density", "spiky", "spiky_paper")),
+      "with (h-r)^3.", choices=GRADIENT_CHOICES),
     P("kernel", "normalise", "bool", "-", True,
       "Divide the pressure-gradient kernel by its sum over the resting lattice, "
       "G = -sum_j V y_j dW/dy (0.94 in 2D and 0.95 in 3D at h = 2 spacings with Wendland C2; "
@@ -136,7 +145,7 @@ PARAMS: tuple[Param, ...] = (
     # eos
     P("eos", "model", "str", "-", "tait",
       "Equation of state: 'linear' p = k (rho - rho0) (the paper's eq. 11), or 'tait' "
-      "p = B ((rho/rho0)^gamma - 1), B = rho0 c^2 / gamma.", choices=("linear", "tait")),
+      "p = B ((rho/rho0)^gamma - 1), B = rho0 c^2 / gamma.", choices=EOS.names()),
     P("eos", "k", "float", "m^2/s^2", AUTO,
       "Stiffness of the linear EOS (p [Pa] = k [m^2/s^2] * (rho - rho0) [kg/m^3]; sound speed "
       "sqrt(k)). Default sound_speed^2.", lo=0.0, lo_open=True),
@@ -155,12 +164,12 @@ PARAMS: tuple[Param, ...] = (
       "grad W_ij, the gradient of the elastic energy with summed densities, so it conserves "
       "energy (Monaghan 1992; Price 2012); or 'sum', -sum_j m (p_i + p_j)/(rho_i rho_j) grad "
       "W_ij (sphsim 0.1's form; with the paper's k halved, the paper's eq. 13), which creates "
-      "energy in sloshing flows (docs/stability.md).", choices=("variational", "sum")),
+      "energy in sloshing flows (docs/stability.md).", choices=PRESSURE_FORMS.names()),
     # viscosity
     P("viscosity", "model", "str", "-", "none",
       "Viscosity: 'none'; 'mueller', the paper's eqs. 17-18 with the viscosity Laplacian, "
       "coefficient epsilon; 'morris', Morris et al. 1997 with kinematic viscosity nu "
-      "(converges to the Navier-Stokes viscous term).", choices=("none", "mueller", "morris")),
+      "(converges to the Navier-Stokes viscous term).", choices=VISCOSITIES.names()),
     P("viscosity", "epsilon", "float", "Pa s", 0.0,
       "Coefficient epsilon of the 'mueller' viscosity (a dynamic viscosity; see docs/physics.md "
       "for its mapping to nu).", lo=0.0),

@@ -1,12 +1,16 @@
-"""Compile-time choices and the run-time parameter vector shared by the passes.
+"""Compile-time choices, the run-time parameter vector, and the layout of the solver's
+arrays, shared by the passes.
 
-`Choices` holds what a scene fixes when the step is compiled (dimension,
-kernels, equation of state, viscosity model, wall model, periodic axes,
-obstacles). Each pass is built by a factory from a Choices, so no pass
-branches on options per particle and a term the scene does not use is not
-compiled in. Numeric constants (h, mass, stiffness, ...) travel at run time in
-the small array `prm` (indices below), so scenes that differ only in numbers
-share compiled (and cached) code.
+`Choices` holds what a scene fixes when the step is compiled: the dimension, the name of
+each physical term (the registries of sphsim/physics: kernel, gradient, eos, pressure form,
+viscosity, artificial viscosity), the wall model, the periodic axes, obstacles. Each pass
+is built by a factory from a Choices: the names reach the passes as one literal string
+(`Choices.terms`, physics/registry.Terms), which compiles each term's call into a direct
+call of the chosen function, so no pass branches on options per particle and a term the
+scene does not use is not compiled in. Numeric constants (h, mass, stiffness, ...) travel
+at run time in the small array `prm` (the positions below, and a block of BLOCK numbers per
+term, each filled by its entry's `constants`), so scenes that differ only in numbers share
+compiled (and cached) code.
 
 Neighbour-list entries are `j | (S << 28)`: particle j (below 2^28), and S, a
 bit mask of the axes across whose nearest wall j is mirrored (0: j itself).
@@ -31,45 +35,82 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..jit import inline, jit
 from ..physics import kernels
+from ..physics.eos import EOS
+from ..physics.kernels import GRADIENTS, KERNELS
+from ..physics.viscosity import ARTIFICIAL, VISCOSITIES
 from ..scene.loader import Scene
 
-# indices into prm
-H, H2, H16, MASS, CW, CG, CL, RHO0, K, B, GAMMA, EPS, NU, ETA2 = range(14)
-DLO = 14  # 14, 15, 16: domain low corner
-DHI = 17  # 17, 18, 19: domain high corner
-G = 20  # 20, 21, 22: gravity
-REST, DELTA, VMAX2, RHOMAX, IH2 = 23, 24, 25, 26, 27
-HC, HC2, SKIN2 = 28, 29, 30  # list cutoff (1 + skin) h, its square, (skin h / 2)^2
-IH = 31  # 1 / h
-# constants in the solver's precision: in numba a float32 times a Python number
-# (2 * x, x * 0) is a float64, which made float32 scenes compute in float64
-ZERO, ONE, FOUR, TINY, TINY2, GW4, GP6, P08, INF, G64, P03 = range(32, 43)
-AVA, AVB, AVETA2 = 43, 44, 45  # artificial viscosity: alpha c h / 2, beta h^2 / 2, 0.01 h^2
-NPRM = 46
+# positions in prm of the numbers every pass may read (in the solver's precision: in numba
+# a float32 times a Python number, 2 * x, is a float64, which made float32 scenes compute
+# in float64)
+H, IH, H2, IH2 = 0, 1, 2, 3  # h, 1 / h, h^2, 1 / h^2
+MASS, RHO0, CW = 4, 5, 6  # particle mass, rest density, the density kernel's constant C
+ZERO, ONE, FOUR, INF = 7, 8, 9, 10
+TINY, TINY2 = 11, 12  # the separation given to coincident particles, and its square
+HC, HC2, SKIN2 = 13, 14, 15  # list cutoff (1 + skin) h, its square, (skin h / 2)^2
+REST, DELTA = 16, 17  # wall restitution, the wall's clearance (1e-3 spacing)
+VMAX2, RHOMAX = 18, 19  # the watch's limits: (max_speed c)^2, max_density_ratio rho0
+DLO, DHI, G = 20, 23, 26  # three each: the domain's low and high corners, gravity
+BLOCK = 8  # numbers of each term's block
+KERNEL, GRADIENT, EOS_AT, VISCOSITY, ARTIFICIAL_AT = 32, 40, 48, 56, 64  # the terms' blocks
+NPRM = 72
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
 JMASK = (1 << JBITS) - 1
 MAX_PARTICLES = 1 << JBITS
 
-EOS_LINEAR, EOS_TAIT = 0, 1
-VISC_NONE, VISC_MUELLER, VISC_MORRIS = 0, 1, 2
+# packed particle rows (density.pack_row): x, y, (z,) vx, vy, (vz,) pressure term, 1/rho[, rho in
+# 2D]: 8 slots in 3D, one 32-byte row in float32, one vector load in simd.py's blocks
+PACK = 8
+ACC_SLOTS = 4  # slots of a 3D acceleration row: x, y, z and a spare (one 4-slot vector)
+
+
+@jit
+def pack_slots(dim):
+    """The pressure-term, 1/rho and rho slots of a packed row (rho: 2D only)."""
+    return 2 * dim, 2 * dim + 1, 2 * dim + 2
+
+
+@jit
+def acc_width(dim):
+    """Slots of an acceleration row: in 3D four (the vector force block, simd.force8_3d,
+    adds a row as one 4-slot load and store; the 4th slot stays 0), in 2D two."""
+    return ACC_SLOTS if dim == 3 else dim
+
+
+@inline
+def block(prm, at):
+    """A term's block prm[at:at + BLOCK] as a tuple (read once per particle: a loop that
+    also stores would reload each number for every neighbour, as LLVM cannot tell the
+    arrays apart; the numbers a term does not use are never loaded)."""
+    return (prm[at], prm[at + 1], prm[at + 2], prm[at + 3], prm[at + 4], prm[at + 5],
+            prm[at + 6], prm[at + 7])
 
 
 class Choices(NamedTuple):
     dim: int
-    density_kernel: int  # index into kernels.DENSITY_KERNELS
-    gradient_kernel: int  # index into kernels.GRADIENT_KERNELS
-    eos: int
-    clamp: bool
-    variational: bool  # forces.pressure: p_i/rho_i^2 + p_j/rho_j^2 (else (p_i + p_j)/(rho_i rho_j))
-    artificial: bool  # Monaghan's artificial viscosity (viscosity.alpha or beta > 0)
-    visc: int
+    kernel: str  # physics.kernels.KERNELS
+    gradient: str  # physics.kernels.GRADIENTS: the pressure force's (the kernel's own: its name)
+    eos: str  # physics.eos.EOS
+    clamp: bool  # negative pressures clamped to 0
+    pressure: str  # physics.pressure.PRESSURE_FORMS
+    viscosity: str  # physics.viscosity.VISCOSITIES
+    artificial: str  # physics.viscosity.ARTIFICIAL
     mirror: bool  # ghost particles across walls
     noslip: bool
     periodic: tuple  # 3 bools (padded)
     obstacles: bool
+
+    @property
+    def terms(self) -> str:
+        """The names of the terms, as the literal the passes carry (physics/registry.Terms)."""
+        return (f"kernel={self.kernel} gradient={self.gradient} "
+                f"viscous_gradient={'spiky' if self.gradient == 'spiky_paper' else self.gradient} "
+                f"eos={self.eos} pressure={self.pressure} viscosity={self.viscosity} "
+                f"artificial={self.artificial}")
 
 
 def half_pairs(ch: "Choices") -> bool:
@@ -81,11 +122,11 @@ def half_pairs(ch: "Choices") -> bool:
 
 def vector_density(ch: "Choices") -> bool:
     """Whether the list density takes a row's real entries eight at a time
-    (simd.density8_3d: 3D, half pairs, Wendland C2), reading the neighbours' positions
-    from the packed rows: the update pass and the list build's reorder then keep the
-    packed rows' position slots equal to the positions (Stepper.moved)."""
-    return ch.dim == 3 and half_pairs(ch) and ch.density_kernel == kernels.DENSITY_KERNELS.index(
-        "wendland")
+    (simd.density8_3d: 3D, half pairs, a kernel the blocks implement: Wendland C2), reading
+    the neighbours' positions from the packed rows: the update pass and the list build's
+    reorder then keep the packed rows' position slots equal to the positions
+    (Stepper.moved)."""
+    return ch.dim == 3 and half_pairs(ch) and KERNELS[ch.kernel].vector
 
 
 def choices_from_scene(sc: Scene) -> Choices:
@@ -93,13 +134,13 @@ def choices_from_scene(sc: Scene) -> Choices:
     per = tuple(sc["domain.periodic"]) + (False,) * (3 - dim)
     return Choices(
         dim=dim,
-        density_kernel=kernels.DENSITY_KERNELS.index(sc["kernel.density"]),
-        gradient_kernel=kernels.GRADIENT_KERNELS.index(sc["kernel.gradient"]),
-        eos=(EOS_LINEAR, EOS_TAIT)[("linear", "tait").index(sc["eos.model"])],
+        kernel=sc["kernel.density"],
+        gradient=kernels.gradient_name(sc["kernel.density"], sc["kernel.gradient"]),
+        eos=sc["eos.model"],
         clamp=bool(sc["eos.clamp_negative"]),
-        variational=sc["forces.pressure"] == "variational",
-        artificial=sc["viscosity.alpha"] > 0 or sc["viscosity.beta"] > 0,
-        visc=("none", "mueller", "morris").index(sc["viscosity.model"]),
+        pressure=sc["forces.pressure"],
+        viscosity=sc["viscosity.model"],
+        artificial="monaghan" if sc["viscosity.alpha"] > 0 or sc["viscosity.beta"] > 0 else "none",
         mirror=sc["domain.walls"] == "mirror" and not all(per[:dim]),
         noslip=sc["domain.slip"] == "no",
         periodic=per,
@@ -107,54 +148,57 @@ def choices_from_scene(sc: Scene) -> Choices:
     )
 
 
+def _fill(prm, at: int, values) -> None:
+    values = tuple(values)
+    if len(values) > BLOCK:
+        raise ValueError(f"a term takes at most {BLOCK} numbers, got {len(values)}")
+    prm[at:at + len(values)] = values
+
+
 def param_vector(sc: Scene, dtype) -> np.ndarray:
+    """prm for a scene: the common numbers, then each chosen term's block (its entry's
+    constants), computed in float64 and then rounded to the solver's precision."""
+    ch = choices_from_scene(sc)
     dim, h = sc.dim, sc["fluid.h"]
-    c = kernels.constants(dim, h)
     prm = np.zeros(NPRM, dtype=np.float64)
-    prm[H], prm[H2], prm[H16], prm[IH2], prm[IH] = h, h * h, h**1.6, 1 / (h * h), 1 / h
-    prm[ZERO], prm[ONE], prm[FOUR], prm[P08], prm[INF] = 0.0, 1.0, 4.0, 0.8, np.inf
-    prm[TINY] = 1e-6 * h  # the separation given to coincident particles
+    prm[H], prm[IH], prm[H2], prm[IH2] = h, 1 / h, h * h, 1 / (h * h)
+    prm[ZERO], prm[ONE], prm[FOUR], prm[INF] = 0.0, 1.0, 4.0, np.inf
+    prm[TINY] = 1e-6 * h
     prm[TINY2] = prm[TINY] ** 2
     skin = sc["kernel.skin"] * h
     prm[HC], prm[HC2], prm[SKIN2] = h + skin, (h + skin) ** 2, (skin / 2) ** 2
     prm[MASS] = sc["fluid.mass"]
-    prm[CW] = c["poly6"]
-    # "density" uses the density kernel's constant (CW); CG stays spiky's (Morris viscosity)
-    prm[CG] = c.get(sc["kernel.gradient"], c["spiky"])
-    prm[CL] = c["visc"]
-    prm[RHO0] = sc["fluid.rest_density"]
+    prm[RHO0] = rho0 = sc["fluid.rest_density"]
+    prm[CW] = KERNELS[ch.kernel].constant(dim, h)
+    _fill(prm, KERNEL, KERNELS[ch.kernel].w_constants(dim, h))
+    grad = list(GRADIENTS[ch.gradient].grad_constants(dim, h))
+    gf = 1.0
+    if sc["kernel.normalise"]:
+        # the pressure gradient divided by its lattice factor (kernels.gradient_lattice_factor);
+        # the Morris term, which takes the same gradient constants, keeps its own normalisation
+        gf = kernels.gradient_lattice_factor(dim, sc["fluid.spacing"], h, sc["kernel.density"],
+                                             sc["kernel.gradient"])
+        grad[-1] /= gf
+    _fill(prm, GRADIENT, grad)
     cs = sc["eos.sound_speed"]
-    prm[K] = sc["eos.k"] if sc["eos.k"] is not None else cs * cs
-    prm[GAMMA] = sc["eos.gamma"]
-    prm[B] = prm[RHO0] * cs * cs / prm[GAMMA]
-    prm[EPS] = sc["viscosity.epsilon"]
-    # Morris: nu / (the term's lattice sum), exact on the resting lattice (kernels.py)
-    prm[NU] = sc["viscosity.nu"] / kernels.morris_lattice_factor(
-        dim, sc["fluid.spacing"], h, sc["kernel.density"], sc["kernel.gradient"])
-    prm[ETA2] = 0.01 * h * h
+    k = sc["eos.k"] if sc["eos.k"] is not None else cs * cs
+    _fill(prm, EOS_AT, EOS[ch.eos].constants(rho0, cs, k, sc["eos.gamma"]))
+    nu = 0.0
+    if ch.viscosity == "morris":
+        # nu over the term's lattice sum: exact on the resting lattice (physics/kernels.py)
+        nu = sc["viscosity.nu"] / kernels.morris_lattice_factor(
+            dim, sc["fluid.spacing"], h, sc["kernel.density"], sc["kernel.gradient"])
+        if sc["kernel.normalise"]:
+            nu *= gf
+    _fill(prm, VISCOSITY, VISCOSITIES[ch.viscosity].constants(dim, h, rho0,
+                                                               sc["viscosity.epsilon"], nu))
+    _fill(prm, ARTIFICIAL_AT, ARTIFICIAL[ch.artificial].constants(h, cs, sc["viscosity.alpha"],
+                                                                  sc["viscosity.beta"]))
     prm[DLO:DLO + dim] = sc["domain.lo"]
     prm[DHI:DHI + dim] = sc["domain.hi"]
     prm[G:G + dim] = sc["gravity.g"]
     prm[REST] = sc["domain.restitution"]
     prm[DELTA] = 1e-3 * sc["fluid.spacing"]
     prm[VMAX2] = (sc["watch.max_speed"] * cs) ** 2
-    prm[RHOMAX] = sc["watch.max_density_ratio"] * prm[RHO0]
-    if sc["kernel.density"] == "wendland":
-        prm[CW] = c["wendland"]
-    prm[GW4] = 20 * prm[CW] / (h * h)  # Wendland C2: |grad W| / r = GW4 (1 - q)^3
-    prm[GP6] = 6 * prm[CW]  # poly6: |grad W| / r = GP6 (h^2 - r^2)^2
-    prm[G64], prm[P03] = 6.4 * prm[CW], 0.3  # paper16: |grad W| = G64 (r^2)^0.3 (h^1.6 - r^1.6)^3
-    # Monaghan's Pi_ij = (-alpha c mu + beta mu^2) / rho_ij, mu = h v.r / (r^2 + 0.01 h^2),
-    # 1 / rho_ij the mean of 1 / rho_i and 1 / rho_j (forces.force_segment)
-    prm[AVA] = 0.5 * sc["viscosity.alpha"] * cs * h
-    prm[AVB] = 0.5 * sc["viscosity.beta"] * h * h
-    prm[AVETA2] = 0.01 * h * h
-    if sc["kernel.normalise"]:
-        # the pressure gradient divided by its lattice factor (kernels.gradient_lattice_factor);
-        # the Morris term, which uses the same gradient constants, keeps its own normalisation
-        gf = kernels.gradient_lattice_factor(dim, sc["fluid.spacing"], h, sc["kernel.density"],
-                                             sc["kernel.gradient"])
-        for k in (GW4, GP6, G64, CG):
-            prm[k] /= gf
-        prm[NU] *= gf
+    prm[RHOMAX] = sc["watch.max_density_ratio"] * rho0
     return prm.astype(dtype)

@@ -42,7 +42,8 @@ WORKERS = 4  # at most this many processes by default (the largest part bounds t
 # Measured again after each change to a pass (benchmarks/PERF_LOG.md #35: these had
 # drifted, and the cold start with them; density 6.5 after #38, scaled from a slow hour)
 COST = {"search": 11.0, "density": 6.5, "forces": 5.5, "update": 3.5, "cells": 2.0,
-        "reorder": 0.5, "pair_forces": 15.0, "eos": 1.0, "external": 2.3}
+        "reorder": 0.5, "pair_forces": 15.0, "pressure": 1.0, "gravity": 2.3, "walls": 2.5,
+        "watch": 1.5}
 HELPER_START = 1.5  # s a helper process takes to start (Python, numpy, numba)
 TIMEOUT = 900.0  # s to wait for a helper before compiling its share here
 

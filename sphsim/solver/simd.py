@@ -12,7 +12,7 @@ AVX-512 (F); on other CPUs AVAILABLE is False and the search uses the scalar
 loop alone.
 
 Forces. Eight neighbours (or wall ghosts) at a time: each one's packed row
-(forces.PACK_WIDTH = 8 slots) loads as one vector and the eight are transposed
+(layout.PACK = 8 slots) loads as one vector and the eight are transposed
 (shuffles, no gathers: gathers measured slower than scalar loads on the AMD machine of
 benchmarks/PERF_LOG.md), the pair terms are computed in vectors, and each lane's
 term is subtracted from its neighbour's 4-slot acceleration row. One call runs the
@@ -44,6 +44,8 @@ from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from .layout import ACC_SLOTS, PACK  # the packed rows and acceleration rows these blocks read
 
 LANES = 16
 
@@ -161,8 +163,6 @@ scan16_3d = _scan16(3)
 # the force pass's real neighbours, eight at a time
 
 F8 = 8  # lanes of the force block: one packed row per lane
-PACK = 8  # slots of a packed row (forces.PACK_WIDTH, grid.pack_row)
-ACC_SLOTS = 4  # slots of a 3D acceleration row (forces.acc_width): x, y, z and a spare
 _LO, _HI = [0, 8, 1, 9, 4, 12, 5, 13], [2, 10, 3, 11, 6, 14, 7, 15]
 _A, _B = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
 _L, _H = [0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15]
@@ -374,7 +374,7 @@ def _force8(context, builder, signature, args, viscous, ghost, variational, arti
     tz = builder.select(live, tz, zero)
     # each lane's term subtracted from its j, lane by lane (a j appears once per row): the
     # terms transposed into rows (tx, ty, tz, 0), each subtracted from j's 4-slot row
-    # (forces.acc_width) as one load and one store (same size and place as the last
+    # (layout.acc_width) as one load and one store (same size and place as the last
     # store there: forwarded; a 3-slot masked one was not, and stalled)
     u0, u1 = shuf(tx, ty, _LO), shuf(tx, ty, _HI)
     w0, w1 = shuf(tz, zero, _LO), shuf(tz, zero, _HI)
@@ -409,7 +409,7 @@ def force8_3d(typingctx, pk, acc, nbr, at, cnt, i, xi, yi, zi, vxi, vyi, vzi, pi
     nbr[at:at + cnt] (cnt >= 1) of its row, in 3D with Wendland C2's gradient, in blocks of
     eight (a loop inside the intrinsic). consts: FORCE8_CONSTANTS numbers (forces.py), walls:
     (wx, wy, wz), terms: a literal string (force8_terms) fixed where it is called. Each lane's
-    row of the flat packed rows pk (PACK_WIDTH = 8 slots: x y z vx vy vz p 1/rho) is loaded
+    row of the flat packed rows pk (layout.PACK = 8 slots: x y z vx vy vz p 1/rho) is loaded
     as one vector and the eight transposed; each term is subtracted from acc[4 j:4 j + 3]
     (not for wall ghosts, whose force is their particle's only); returns the terms' sum:
     lane by lane over the blocks, then a fixed tree over the lanes. The arithmetic is
@@ -497,7 +497,7 @@ def _density8(context, builder, signature, args, ghost):
     dy = builder.fsub(YI, yj)
     dz = builder.fsub(ZI, zj)
     r2 = builder.call(fma, [dz, dz, builder.call(fma, [dx, dx, builder.fmul(dy, dy)])])
-    # Wendland C2 without its constant (grid.kern): (1 - q)^4 (1 + 4 q), q = r / h
+    # Wendland C2 without its constant (kernels.WendlandC2.w): (1 - q)^4 (1 + 4 q), q = r / h
     near = builder.fcmp_ordered("<", r2, H2)
     inside = builder.and_(near, live)
     # min(r2, h2) as a select: one vminps (llvm.minnum's NaN rule costs two more)
@@ -552,10 +552,10 @@ def density8_3d_ghost(typingctx, pk, rho, nbr, at, cnt, xi, yi, zi, h2, ih2, one
 
 
 # density8_3d(pk, rho, nbr, at, cnt, xi, yi, zi, h2, ih2, one, four, jmask) -> (sum, count,
-# bits): Wendland C2's kernel sum (grid.kern, without its constant) of (xi, yi, zi) over the
+# bits): Wendland C2's kernel sum (kernels.WendlandC2.w, without its constant) of (xi, yi, zi) over the
 # entries nbr[at:at + cnt] (1 <= cnt <= D8_MAX_ROW) closer than sqrt(h2), each term also
 # added to rho[j]; j's position is the first three slots of its row of the flat packed rows
-# pk (forces.PACK_WIDTH slots a row). count: the entries closer than h; bit k of bits: entry
+# pk (layout.PACK slots a row). count: the entries closer than h; bit k of bits: entry
 # k is. Lane by lane over the blocks, then a fixed tree over the lanes.
 # density8_3d_ghost(..., jmask, wx, wy, wz): the same over wall-ghost entries (j | S <<
 # JBITS): j's position mirrored across the walls (wx, wy, wz) in S, and nothing added to

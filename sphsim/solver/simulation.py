@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,17 +19,8 @@ from ..physics.energy import energy, eos_of
 from .integrator import WATCH_CAUSES
 from ..scene.particles import Emitter, initial_particles, lattice_neighbours
 from ..scene.loader import Scene
-from .stepper import PHASES, Stepper
-
-
-@dataclass
-class DtLimits:
-    sound: float  # s, cfl * (h/2) / (c + |v|max)
-    force: float  # s, cfl * sqrt((h/2) / |a|max)
-    viscosity: float  # s, cfl * (h/2)^2 / nu (inf without viscosity)
-
-    def smallest(self) -> float:
-        return min(self.sound, self.force, self.viscosity)
+from .scheme import DtLimits
+from .stepper import Stepper
 
 
 def check_size(sc: Scene) -> int:
@@ -121,12 +111,8 @@ class Simulation:
 
     # -- time step ----------------------------------------------------------
     def dt_limits(self, amax2: float, vmax2: float) -> DtLimits:
-        hh = 0.5 * self.h
-        # (Monaghan 1992's limit with the quadratic artificial viscosity: its signal speed)
-        sound = self.cfl * hh / (self.c + math.sqrt(vmax2) * (1 + 1.2 * self.av_beta))
-        force = self.cfl * math.sqrt(hh / math.sqrt(amax2)) if amax2 > 0 else math.inf
-        visc = self.cfl * hh * hh / self.nu_est if self.nu_est > 0 else math.inf
-        return DtLimits(sound, force, visc)
+        """The scheme's time-step limits for the largest |a|^2 and |v|^2 of a step."""
+        return self.stepper.scheme.dt_limits(self, amax2, vmax2)
 
     def _dt_rule(self, amax2: float, vmax2: float) -> float:
         sc = self.scene
@@ -363,4 +349,4 @@ class Simulation:
         return dict(self.stepper.phase_time, output=self.wall_output)
 
 
-__all__ = ["Simulation", "PHASES", "DtLimits"]
+__all__ = ["Simulation", "DtLimits"]

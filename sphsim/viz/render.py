@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..console import friendly, note, progress_bar
+from ..console import HELP, friendly, note, progress_bar
 from ..errors import InputError, SphsimError
 from ..io.files import check_folder, write_atomically
 from ..io.reader import Run, open_run
@@ -765,7 +765,7 @@ def _select(run: Run, frames, every: int, still) -> list[int]:
 
 # -- the command ----------------------------------------------------------
 
-@click.command("render")
+@click.command("render", context_settings=HELP)
 @click.argument("path")
 @click.option("--out", "-o", metavar="PATH", help="out.mp4, out.gif, a folder DIR/ for PNG frames, or a .png "
               "with --still [default: the input's name with .mp4]")

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from conftest import kernel_g, kernel_w, small_scene, toml_text
 from sphsim.physics import kernels
+from sphsim.physics.viscosity import Mueller
 from sphsim.scene.loader import parse_scene
 from sphsim.solver.simulation import Simulation
 
@@ -71,7 +72,6 @@ def brute_force(sim):
     v = s.vel[:, :n].T.astype(np.float64)
     h = sc["fluid.h"]
     m = sc["fluid.mass"]
-    c = kernels.constants(dim, h)
     d = x[:, None, :] - x[None, :, :]
     r2 = np.sum(d * d, axis=-1)
     near = r2 < h * h
@@ -124,7 +124,7 @@ def brute_force(sim):
         terms = terms - fv[:, :, None] * vij
     elif model == "mueller":
         eps = sc["viscosity.epsilon"]
-        lap = np.where(pair, c["visc"] * (h - r), 0.0)
+        lap = np.where(pair, Mueller.laplacian_constant(dim, h) * (h - r), 0.0)
         terms = terms - (eps * m * inv * lap)[:, :, None] * vij
     acc = terms.sum(axis=1)
     scale = np.abs(terms).sum(axis=1).max(axis=1)
@@ -162,6 +162,17 @@ CASES = {
     "3d-wendland-mueller-f64-sum": lambda: dict(
         floating_scene(3, viscosity={"model": "mueller", "epsilon": 20.0}),
         forces={"pressure": "sum"}),
+    # the kernels added in the registry (physics/kernels.py), with their own gradients
+    "2d-cubic-morris": lambda: dict(floating_scene(2, viscosity={"model": "morris", "nu": 0.02}),
+                                    kernel={"density": "cubic"}),
+    "3d-cubic-mueller": lambda: dict(
+        floating_scene(3, viscosity={"model": "mueller", "epsilon": 20.0}),
+        kernel={"density": "cubic"}),
+    "2d-wendland-c4-morris": lambda: dict(
+        floating_scene(2, viscosity={"model": "morris", "nu": 0.02}),
+        kernel={"density": "wendland_c4"}),
+    "3d-wendland-c4-none": lambda: dict(floating_scene(3, viscosity={"model": "none"}),
+                                        kernel={"density": "wendland_c4"}),
 }
 # relative round-off allowed against the magnitude of the summed terms: float64 sums of
 # ~20-60 terms (fastmath may reorder them) stay within ~1e-14; the float32 state carries
@@ -309,15 +320,15 @@ def test_an_isolated_particle_feels_nothing():
 def test_half_pairs_over_many_chunks_equal_brute_force_and_do_not_depend_on_threads():
     import numba
 
-    from sphsim.solver import grid
+    from sphsim.solver import chunks as chunking
 
     t = floating_scene(3, viscosity={"model": "morris", "nu": 0.02}, n_side=12)
     sim = make_sim(t)
     amax2, _ = forces_now(sim)
     s, n = sim.stepper, sim.n
-    size, chunks = int(s.plan[0]), int(s.plan[1])
+    size, chunks = int(s.lists.chunks[0]), int(s.lists.chunks[1])
     # enough chunks that every colour runs several, and pairs cross chunk borders
-    assert chunks >= 2 * grid.NCOLOUR and size < n
+    assert chunks >= 2 * chunking.NCOLOUR and size < n
     rho, p, acc, scale = brute_force(sim)
     np.testing.assert_allclose(s.rho[:n], rho, rtol=TOL["float64"])
     got = s.acc[:, :n].T.astype(np.float64)
@@ -338,11 +349,11 @@ def test_half_pairs_over_many_chunks_equal_brute_force_and_do_not_depend_on_thre
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 20000), st.integers(0, 30000))
 def test_chunk_plan_keeps_the_chunks_of_a_colour_apart(n, reach):
-    from sphsim.solver import grid
+    from sphsim.solver import chunks as chunking
 
     plan = np.zeros(2, np.int64)
-    grid.chunk_plan(n, reach, plan)
-    size, chunks, nc = int(plan[0]), int(plan[1]), grid.NCOLOUR
+    chunking.chunk_plan(n, reach, plan)
+    size, chunks, nc = int(plan[0]), int(plan[1]), chunking.NCOLOUR
     assert size >= 1 and chunks * size >= n and (chunks - 1) * size < max(n, 1)
     # a pair's upper particle is at most `reach` past the lower: chunk c writes to
     # chunks c .. c + nc - 1 only, so chunks of one colour (nc apart) never share one
@@ -353,13 +364,13 @@ def test_chunk_plan_keeps_the_chunks_of_a_colour_apart(n, reach):
     finished = []
     for colour in range(nc):
         last = colour == nc - 1
-        for t in range(grid.chunk_tasks.py_func(chunks, colour, nc)):
-            c = grid.task_chunk.py_func(t, colour, nc)
+        for t in range(chunking.chunk_tasks.py_func(chunks, colour, nc)):
+            c = chunking.task_chunk.py_func(t, colour, nc)
             if 0 <= c < chunks:
                 assert c % nc == colour and c not in ran
                 ran[c] = colour
             if last:
-                a, b = grid.finished_range.py_func(t, nc, size, chunks, n)
+                a, b = chunking.finished_range.py_func(t, nc, size, chunks, n)
                 for i in range(a, b):
                     writers = range(max(i // size - nc + 1, 0), i // size + 1)
                     assert all(w in ran for w in writers), (i, list(writers))

@@ -126,12 +126,12 @@ def check_against_brute_force(sim, points, mirror=False):
         # the row's layout (layout.py): real particles (with half pairs those after i;
         # with periodic axes every one but i), then ghosts
         row = s.row(i).astype(np.int64)
-        assert s.nn[i] <= s.nr[i] <= s.nl[i]
-        assert all(row[: s.nr[i]] >> L.JBITS == 0) and all(row[s.nr[i]:] >> L.JBITS != 0)
+        assert s.lists.near[i] <= s.lists.real[i] <= s.lists.length[i]
+        assert all(row[: s.lists.real[i]] >> L.JBITS == 0) and all(row[s.lists.real[i]:] >> L.JBITS != 0)
         if any(periodic):
-            assert i not in row[: s.nr[i]]
+            assert i not in row[: s.lists.real[i]]
         else:
-            assert all(row[: s.nr[i]] > i)
+            assert all(row[: s.lists.real[i]] > i)
         found = set(got) - {(i, 0)}  # a particle may list itself (the force pass skips it)
         assert sure[i] - {(i, 0)} <= found <= maybe[i], (
             f"particle {i} at {pos[i]}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
@@ -141,8 +141,8 @@ def check_against_brute_force(sim, points, mirror=False):
     if not mirror:
         assert all(e >> L.JBITS == 0 for i in range(n) for e in s.row(i))
     # the rows lie inside the list (its last entry is the search's spare) and apart
-    spans = sorted((int(s.off[i]), int(s.off[i]) + int(s.nl[i])) for i in range(n))
-    assert all(a >= 0 and b <= s.nbr.size - 1 for a, b in spans)
+    spans = sorted((int(s.lists.start[i]), int(s.lists.start[i]) + int(s.lists.length[i])) for i in range(n))
+    assert all(a >= 0 and b <= s.lists.entries.size - 1 for a, b in spans)
     assert all(b0 <= a1 for (_, b0), (a1, _) in zip(spans, spans[1:]))
 
 
@@ -217,7 +217,7 @@ def test_a_sparse_spread_over_a_large_box_coarsens_the_grid():
     pts = np.concatenate([c + rng.uniform(-0.01, 0.01, (15, 3)) for c in centres] + [[[0, 0, 0], [10, 10, 10]]])
     sim = stepper_with(pts, 0.01, [0, 0, 0], [10, 10, 10])
     check_against_brute_force(sim, pts)
-    assert sim.stepper.gi[3] <= sim.stepper.max_cells
+    assert sim.stepper.cells.shape[3] <= sim.stepper.max_cells
 
 
 @pytest.mark.parametrize("guess", [0, 1, 2, 3, 5, 8])
@@ -234,7 +234,7 @@ def test_rows_planned_too_small_are_planned_anew_and_stay_exact(guess):
     # the one region (60 rows) had room for 60 guess + 60 guess // 8 + 1 entries: the
     # search was redone exactly when some row did not fit there
     room = 60 * guess + 60 * guess // 8 + 1
-    nl, need = s.nl[:60].astype(int), s.need[:60].astype(int)
+    nl, need = s.lists.length[:60].astype(int), s.need[:60].astype(int)
     assert s.replans == int(np.max(np.cumsum(nl) - nl + need) >= room)
     assert guess > 2 or s.replans == 1
 
@@ -246,9 +246,9 @@ def search_in_one_region(s, room):
     nbr = np.full(room + 1, -1, np.int32)
     reg = np.array([0, room], np.int64)
     need = np.zeros(s.capacity, np.int32)
-    over, _ = s.passes["search"](s.pos, n, s.cstart, s.gi, s.gf, s.prm, nbr, s.off, need,
-                                 s.nl, s.nr, s.ref, reg, max(n, 1))
-    rows = [nbr[s.off[i]: s.off[i] + s.nl[i]].tolist() for i in range(n)]
+    ls = s.lists._replace(entries=nbr)
+    over, _ = s.passes["search"](s.pos, n, s.cells, s.prm, ls, need, reg, max(n, 1))
+    rows = [nbr[ls.start[i]: ls.start[i] + ls.length[i]].tolist() for i in range(n)]
     return int(over), rows, need[:n].copy()
 
 
@@ -265,7 +265,8 @@ def test_a_region_filled_exactly_holds_only_neighbours(count, periodic):
     sim = stepper_with(pts, 0.1, [0, 0, 0], [1, 1, 1], walls="mirror" if periodic else "reflect",
                        periodic=[periodic] * 3)
     s = sim.stepper
-    s.build_grid()
+    s.sort_cells()
+    s.reorder()
     over, ref, need = search_in_one_region(s, 4096)
     assert over == 0
     # with periodic axes a row counts i itself, which the search takes out of it
@@ -289,7 +290,7 @@ def test_a_box_far_thinner_than_a_cell_keeps_its_pairs():
         pts = np.array(pts)
         sim = stepper_with(pts, 0.05, [0.0] * pts.shape[1], [1.0] * pts.shape[1])
         check_against_brute_force(sim, pts)
-        assert sim.stepper.nn[0] == 1
+        assert sim.stepper.lists.near[0] == 1
 
 
 # -- periodic axes: minimum image ----------------------------------------------------------------

@@ -21,7 +21,8 @@ from sphsim.scene.loader import parse_scene
 from sphsim.solver.simulation import Simulation
 
 PRODUCTION = ["cells", "reorder", "search", "density", "update", "forces"]
-PHASED = ["cells", "reorder", "search", "density", "update", "eos", "pair_forces", "external"]
+PHASED = ["cells", "reorder", "search", "density", "pressure", "pair_forces", "gravity", "update",
+          "walls", "watch"]
 
 
 @pytest.mark.parametrize("names", [PRODUCTION, PHASED])

@@ -9,8 +9,7 @@ import pytest
 from numba import njit
 
 from conftest import toml_text
-from sphsim.solver import grid
-from sphsim.solver import simd
+from sphsim.solver import density, search, simd
 from sphsim.solver import layout as L
 from sphsim.scene.loader import parse_scene
 from sphsim.solver.simulation import Simulation
@@ -65,21 +64,21 @@ def test_the_search_lists_the_same_entries_with_and_without_it(monkeypatch):
     sim = Simulation(parse_scene(toml_text(tables), "simd-test.toml"))
     sim.run(max_steps=120)
     s = sim.stepper
-    s.build_grid()
+    s.sort_cells()
+    s.reorder()
     rows = {}
     for vec in (True, False):
         monkeypatch.setattr(simd, "AVAILABLE", vec)
-        search = grid.build_search_pass(s.ch)
-        size = grid.region_chunk(s.n)
+        run = search.build_search_pass(s.ch)
+        size = search.region_chunk(s.n)
         reg = np.zeros(-(-s.n // size) + 1, np.int64)
         need = np.full(s.capacity, 64, np.int32)
-        grid.plan_regions(need, s.n, size, 64, reg)
-        nbr = np.zeros(int(reg[-1]) + 1, np.int32)
-        over, reach = search(s.pos, s.n, s.cstart, s.gi, s.gf, s.prm, nbr, s.off, need, s.nl,
-                             s.nr, s.ref, reg, size)
+        search.plan_regions(need, s.n, size, 64, reg)
+        ls = s.lists._replace(entries=np.zeros(int(reg[-1]) + 1, np.int32))
+        over, reach = run(s.pos, s.n, s.cells, s.prm, ls, need, reg, size)
         assert over == 0
-        rows[vec] = ([nbr[s.off[i]: s.off[i] + s.nl[i]].copy() for i in range(s.n)],
-                     s.nr[:s.n].copy())
+        rows[vec] = ([ls.entries[ls.start[i]: ls.start[i] + ls.length[i]].copy() for i in range(s.n)],
+                     ls.real[:s.n].copy())
     assert all(np.array_equal(a, b) for a, b in zip(rows[True][0], rows[False][0]))
     assert np.array_equal(rows[True][1], rows[False][1])
     assert sum(r.size for r in rows[True][0]) > 10 * s.n  # the rows are not trivially empty
@@ -124,16 +123,14 @@ def test_the_vector_force_block_gives_the_scalar_loops_accelerations(precision, 
     sim = Simulation(parse_scene(toml_text(tables), "simd-force.toml"))
     sim.run(max_steps=60)
     s, n = sim.stepper, sim.n
-    nn, ng = s.nn[:n], s.ng[:n]
+    nn, ng = s.lists.near[:n], s.lists.near_ghosts[:n]
     assert np.any((nn % 8) != 0) and nn.max() > 16  # partial and whole blocks
     assert (ng > 0).sum() > n // 10 and ng.max() > 8  # ghost segments, some over a block
     got = []
     for vector in (True, False):
-        fp = forces.build_force_pass(s.ch, True, viscosity != "none", False, external=True,
-                                     vector=vector)
-        amax, vmax = fp(s.pos, s.vel, s.rho, s.prs, s.pk, n, s.nbr, s.off, s.nn, s.nr, s.ng,
-                        s.prm, s.acc_rows, s.ref, s.plan, s.tmax)
-        got.append((s.acc_rows[:n].astype(np.float64), float(amax), float(vmax)))
+        fp = forces.build_force_pass(s.ch, True, True, False, gravity=True, vector=vector)
+        amax, vmax = fp(s.particles, s.lists, n, s.prm, s.tmax)
+        got.append((s.particles.acc[:n].astype(np.float64), float(amax), float(vmax)))
     (a, am, vm), (b, bm, bv) = got
     assert np.all(a[:, 3] == 0) and np.all(b[:, 3] == 0)  # the spare slot stays zero
     scale = np.abs(b).max()
@@ -158,27 +155,26 @@ def test_the_vector_density_block_gives_the_scalar_loops_densities_and_rows(prec
     sim.run(max_steps=40)
     s, n = sim.stepper, sim.n
     assert L.vector_density(s.ch) and not s.stale
-    assert np.array_equal(s.pk[:n, :3], s.pos[:, :n].T)  # the update pass keeps the copy
-    nr, nl = s.nr[:n], s.nl[:n]
+    assert np.array_equal(s.particles.packed[:n, :3], s.pos[:, :n].T)  # the update pass keeps the copy
+    nr, nl = s.lists.real[:n], s.lists.length[:n]
     assert np.any(nr % 8 != 0) and nr.max() > 16 and (nl - nr).max() > 8
     if h > 0.1:
         assert np.any(nr > simd.D8_MAX_ROW) and np.any(nr <= simd.D8_MAX_ROW)
-    state = [a.copy() for a in (s.nbr, s.nn, s.ng)]
+    state = [a.copy() for a in (s.lists.entries, s.lists.near, s.lists.near_ghosts)]
     got = []
     for vector in (True, False):
-        s.nbr[:], s.nn[:], s.ng[:] = (a.copy() for a in state)
-        dp = grid.build_list_density_pass(s.ch, with_eos=True, vector=vector)
-        dp(s.pos, s.vel, n, s.prm, s.nbr, s.off, s.nn, s.nr, s.ng, s.nl, s.rho, s.prs, s.pk,
-           s.ref, s.plan)
-        got.append((s.rho[:n].astype(np.float64), s.nn[:n].copy(), s.ng[:n].copy(),
-                    [s.nbr[s.off[i]: s.off[i] + s.nl[i]].copy() for i in range(n)],
-                    s.pk[:n].astype(np.float64)))
+        s.lists.entries[:], s.lists.near[:], s.lists.near_ghosts[:] = (a.copy() for a in state)
+        dp = density.build_density_pass(s.ch, with_pressure=True, vector=vector)
+        dp(s.particles, s.lists, n, s.prm)
+        got.append((s.rho[:n].astype(np.float64), s.lists.near[:n].copy(), s.lists.near_ghosts[:n].copy(),
+                    [s.lists.entries[s.lists.start[i]: s.lists.start[i] + s.lists.length[i]].copy() for i in range(n)],
+                    s.particles.packed[:n].astype(np.float64)))
     (ra, nna, nga, rowa, pka), (rb, nnb, ngb, rowb, pkb) = got
     # the same entries within h, first and in the same order (what the force pass reads),
     # and the same rows: the entries beyond h may stand in another order (the scalar loop
     # also swaps those that were within h at the last density)
     assert np.array_equal(nna, nnb) and np.array_equal(nga, ngb)
-    nr = s.nr[:n]
+    nr = s.lists.real[:n]
     for i in range(n):
         a, b = rowa[i], rowb[i]
         assert np.array_equal(a[:nna[i]], b[:nna[i]]), i
@@ -186,7 +182,7 @@ def test_the_vector_density_block_gives_the_scalar_loops_densities_and_rows(prec
         assert np.array_equal(np.sort(a[:nr[i]]), np.sort(b[:nr[i]])), i
         assert np.array_equal(np.sort(a[nr[i]:]), np.sort(b[nr[i]:])), i
     before = state[0]
-    reordered = sum(not np.array_equal(before[s.off[i]: s.off[i] + s.nl[i]], rowa[i])
+    reordered = sum(not np.array_equal(before[s.lists.start[i]: s.lists.start[i] + s.lists.length[i]], rowa[i])
                     for i in range(n))
     assert reordered > 0  # entries crossed h since the last density: rows were reordered
     # the block sums eight terms as a tree, the loop one by one: round-off apart

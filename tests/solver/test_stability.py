@@ -58,7 +58,7 @@ def checked_run(sc, writer=None, max_steps=None):
 
     out = dict(outcome="stable", message="", sim=sim)
     try:
-        if rec is not None and sim.steps == 0:
+        if sim.steps == 0:  # densities of the initial state, for E(0)
             sim.stepper.neighbour_pass()
             rec.sample(sim)
         sim.run(writer=writer, progress=prog, max_steps=max_steps)
@@ -306,7 +306,7 @@ def test_a_domain_of_one_cell():
              time__duration=0.02)
     sim = Simulation(sc)
     sim.stepper.neighbour_pass()
-    assert int(sim.stepper.gi[3]) <= 4
+    assert int(sim.stepper.cells.shape[3]) <= 4
     assert_stable(checked_run(sc))
 
 

@@ -31,7 +31,7 @@ def lists_equal_brute_force(sim, mirror):
     for i in range(n):
         got = {(int(e & L.JMASK), int(e >> L.JBITS)) for e in s.neighbours(i)}
         assert len(got) == len(s.neighbours(i)), f"particle {i}: duplicate entries"
-        assert s.nn[i] <= s.nr[i] <= s.nl[i] and s.nr[i] + s.ng[i] <= s.nl[i]
+        assert s.lists.near[i] <= s.lists.real[i] <= s.lists.length[i] and s.lists.real[i] + s.lists.near_ghosts[i] <= s.lists.length[i]
         found = got - {(i, 0)}
         assert sure[i] - {(i, 0)} <= found <= maybe[i], (
             f"particle {i}: missing {sorted(sure[i] - {(i, 0)} - found)}, "
@@ -50,14 +50,14 @@ def test_kept_lists_stay_exact_while_particles_move_less_than_half_the_skin(wall
     s.prm[L.HC], s.prm[L.HC2], s.prm[L.SKIN2] = h * (1 + skin), (h * (1 + skin)) ** 2, (skin * h / 2) ** 2
     s.cell_min = h * (1 + skin) / L.REACH
     s.neighbour_pass()
-    assert s.nl[: s.n].sum() > (s.nn + s.ng)[: s.n].sum()  # the skin shell holds entries
+    assert s.lists.length[: s.n].sum() > (s.lists.near + s.lists.near_ghosts)[: s.n].sum()  # the skin shell holds entries
     ref = s.pos[:, : s.n].copy()
     for _ in range(3):  # random moves, each to within 0.49 skin h of the build
         d = rng.normal(size=(3, s.n))
         d *= rng.uniform(0, 0.49 * skin * h, s.n) / np.linalg.norm(d, axis=0)
         s.pos[:, : s.n] = np.clip(ref + d, 1e-9, 1 - 1e-9)
         s.moved()  # (the list density reads the positions' copy in the packed rows)
-        s.density(build=False)  # the kept lists, reordered
+        s.run_unit("density")  # the kept lists, reordered
         lists_equal_brute_force(sim, mirror=walls == "mirror")
 
 
@@ -76,7 +76,7 @@ def moved(s, d, dt=1e-3):
     s.stale = False
     s.acc[:, : s.n] = 0.0
     s.vel[:, : s.n] = d / dt
-    s.update(dt)
+    s.run_unit("update", dt)
     return s.stale
 
 
@@ -107,7 +107,7 @@ def test_the_list_is_kept_exactly_while_one_of_the_two_bounds_holds():
     together = np.zeros((3, s.n))
     together[1] = 2.0 * sk  # the whole fluid moves 2 skins: no pair moves relative to another
     assert not moved(s, together)
-    s.density(build=False)
+    s.run_unit("density")
     lists_equal_brute_force(sim, mirror=True)
     # near a wall (within 2 cutoffs of it) a displacement normal to the wall counts mirrored:
     # the particle's ghost approaches its neighbours by twice as much
@@ -142,7 +142,7 @@ def test_kept_lists_stay_exact_under_the_box_bound(seed):
         d = np.clip(ref + d, 1e-3, [[3 - 1e-3], [1 - 1e-3], [1 - 1e-3]]) - ref  # clear of the clamp
         if not moved(s, d):
             assert np.allclose(s.pos[:, : s.n], ref + d, atol=1e-12)
-            s.density(build=False)
+            s.run_unit("density")
             lists_equal_brute_force(sim, mirror=True)
             kept_past_half += np.linalg.norm(d, axis=0).max() > 0.5 * sk
     assert kept_past_half > 0
@@ -198,9 +198,9 @@ def test_a_particle_crossing_the_middle_of_a_narrow_domain_keeps_its_wall(monkey
     k = int(np.flatnonzero(s.ids[: s.n] == 0)[0])
     s.pos[0, k] += 0.001  # now 0.0005 right of the middle, far less than half the skin
     s.moved()
-    s.density(build=False)
+    s.run_unit("density")
     assert any(e >> L.JBITS & 1 for e in s.neighbours(k))  # it does have x-ghosts
-    ref = {tuple(np.round(s.pos[:, i], 12)): s.ref[:, i].astype(float) for i in range(s.n)}
+    ref = {tuple(np.round(s.pos[:, i], 12)): s.lists.at_build[:, i].astype(float) for i in range(s.n)}
     original = test_grid.nearest_walls
     monkeypatch.setattr(test_grid, "nearest_walls", lambda x, *a: original(
         ref[tuple(np.round(np.asarray(x), 12))], *a))

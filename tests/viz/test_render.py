@@ -109,7 +109,9 @@ def test_colour_by_none_and_density_render(runs, tmp_path):
         result = invoke(runs["block2d"], "--color-by", how, "--frames", "1", "--out", out,
                         "--size", SMALL, "-q")
         assert result.exit_code == 0, result.output
-        assert water_pixels(imageio.imread(out)).any() or how != "none"
+        # every colouring draws the water blue (the one colour of "none", the water colour
+        # map of the others)
+        assert water_pixels(imageio.imread(out)).any(), how
 
 
 def test_quantity_titles_have_units():
