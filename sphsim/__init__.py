@@ -37,9 +37,11 @@ def run(scene, out=None, overwrite: bool = False, progress=None):
     from .scene.loader import Scene, load_scene
     from .solver.simulation import Simulation
 
+    from .io.files import scene_output_path
+
     sc = scene if isinstance(scene, Scene) else load_scene(scene)
     sim = Simulation(sc)
-    writer = Writer.create(out or sc["output.path"], sim, overwrite)
+    writer = Writer.create(out or scene_output_path(sc), sim, overwrite)
     try:
         sim.run(writer, progress=progress)
     except UnstableError as e:

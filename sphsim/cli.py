@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import sys
 import time
+from pathlib import Path
 
 import click
 
 from .version import __version__
-from .console import fail, friendly
+from .console import fail, friendly, shown
 from .errors import InputError, OutputError, UnstableError
 
 
@@ -48,7 +50,8 @@ def summary_text(sim, s: dict, out) -> str:
     r = s["density_ratio"]
     dt_word = "adaptive (CFL)" if s["adaptive"] else "fixed"
     lines = [
-        f"scene      {sc.source}  ({sc['scene.name'] or 'unnamed'}, {sim.dim}D, {sc['scene.precision']})",
+        f"scene      {shown(sc.source)}  ({shown(sc['scene.name']) or 'unnamed'}, {sim.dim}D, "
+        f"{sc['scene.precision']})",
         f"particles  {s['particles']:,} now, up to {s['capacity']:,}; mass {sc['fluid.mass']:.4g} kg, "
         f"spacing {sc['fluid.spacing']:.4g} m, h {sc['fluid.h']:.4g} m (h/spacing {sc['fluid.h_ratio']:.3g})",
         f"neighbours {s['mean_neighbours']:.1f} per particle (max {s['max_neighbours']}); "
@@ -58,7 +61,7 @@ def summary_text(sim, s: dict, out) -> str:
         f"sound      c = {sim.c:.4g} m/s ({sc['eos.model']} EOS)",
         f"dt limits  sound {s['dt_sound']:.3g} s, force {s['dt_force']:.3g} s, viscosity "
         f"{s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, {dt_word}",
-        f"output     {out}: {s['frames']} frames every {sc['output.interval']:g} s, about "
+        f"output     {shown(Path(out).absolute())}: {s['frames']} frames every {sc['output.interval']:g} s, about "
         f"{human_bytes(s['output_bytes'])} before compression; solver memory "
         f"{human_bytes(s['memory_bytes'])}",
     ]
@@ -188,17 +191,21 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     Exit status: 0 done, 2 bad input, 3 unstable (the output keeps every frame
     and the failing state), 4 output error, 130 interrupted (resume with --resume).
     """
-    from .io.resume import resume as resume_run
+    from .io.files import scene_output_path
+    from .io.resume import resume as resume_run, scene_of_run
     from .io.writer import Writer, check_output_path
     from .scene.loader import load_scene
     from .solver.simulation import Simulation
 
-    sc = load_scene(scene, list(overrides))
     if resume and out and out != resume:
         raise InputError("--resume and --out name different files; --resume continues the file it names")
+    if resume and scene is None:
+        sc = scene_of_run(resume, list(overrides))  # the file holds its scene and --set options
+    else:
+        sc = load_scene(scene, list(overrides))
     if max_steps is not None and max_steps < 0:
         raise InputError("--max-steps must be 0 or more")
-    path = resume or out or sc["output.path"]
+    path = resume or out or scene_output_path(sc)
     if not resume:
         check_output_path(path, overwrite)
     set_threads(threads)
@@ -228,12 +235,14 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
         prog.close()
         writer.close("interrupted", f"interrupted at step {sim.steps}", sim)
         click.echo(f"sphsim: interrupted at t = {sim.time:.6g} s (step {sim.steps}); {path} keeps "
-                   f"{sim.frames} frames; continue with: sphsim run {scene or ''} --resume {path}",
-                   err=True)
+                   f"{sim.frames} frames; continue with: sphsim run --resume {shlex.quote(str(path))} "
+                   "(the file holds the scene and its --set options)", err=True)
         sys.exit(130)
     except OutputError as e:
         prog.close()
-        writer.close()
+        # best effort on a full disk: the status says what happened, the sidecar lists the
+        # frames written
+        writer.close("error", str(e), sim)
         # HDF5 could not close the file (the disk is full): what was flushed stays
         fail(e, hard=writer.close_failed)
     prog.close()
@@ -270,6 +279,19 @@ def check(scene, overrides):
     compiling_note(sim)
     click.echo(summary_text(sim, sim.summary(), sc["output.path"]))
     click.echo("ok: the scene is valid")
+
+
+@cli.command()
+@click.argument("path", type=click.Path())
+@friendly
+def repair(path):
+    """Make the file of a killed run (kill -9, a crash, a power cut) readable by every HDF5
+    tool: h5py, h5dump, ParaView. Clears the marks its writer left open (as `h5clear -s`
+    does) and sets its status to "interrupted"; the frames are not touched. `--resume`
+    continues such a file as it is."""
+    from .io.resume import repair as repair_run
+
+    click.echo(f"sphsim: {path}: {repair_run(path)}", err=True)
 
 
 @cli.command()

@@ -46,6 +46,14 @@ def friendly(command):
     return wrapper
 
 
+def shown(text) -> str:
+    """Text from a file or the user as a terminal shows it safely: as it is when printable,
+    else quoted with escapes (repr), so an escape sequence in a scene's name cannot move the
+    cursor, recolour the terminal or hide a line."""
+    text = str(text)
+    return text if text.isprintable() else repr(text)
+
+
 def note(message: str) -> None:
     click.echo(f"sphsim: note: {message}", err=True)
 

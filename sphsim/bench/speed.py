@@ -1182,7 +1182,7 @@ def _check_out(path: str | None, what: str) -> None:
             raise click.BadParameter(f"{path}: the folder {folder} does not exist", param_hint=what)
 
 
-@click.command("bench")
+@click.command("bench", context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--particles", "-n", "counts", type=CountsType(), default="500..10000",
               show_default=True,
               help="Particle counts: A..B (step 500, as the paper's Section 4.3), A..B:STEP, "

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import InputError
 from .reader import Run, open_run
 from ..console import friendly, note, progress_bar
-from .files import check_folder, write_atomically
+from .files import check_folder, check_target, kind_of, write_atomically
 
 FORMATS = ("vtu", "vtp")
 
@@ -66,13 +66,15 @@ def pvd_text(entries) -> str:
     return "\n".join(lines)
 
 
-def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) -> Path:
+def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False,
+           overwrite: bool = False) -> Path:
     """Write frames of the run at path as VTK files plus a .pvd; return the .pvd path.
 
     fmt: "vtu" (unstructured grid) or "vtp" (polydata); out_dir: folder,
     default <stem>_vtk next to the input; frames: a selection such as
     "0..100:5" (see reader.parse_frames) or None for all; every: keep every
-    N-th selected frame.
+    N-th selected frame; overwrite: replace files an earlier export left there (the
+    rule of files.check_target, as `sphsim run` has it).
     """
     if fmt not in FORMATS:
         raise InputError(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
@@ -82,22 +84,33 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
             raise InputError(f"{run.path} has no complete frames to export")
         default = run.path.with_name(f"{run.path.stem}_vtk")
         folder = Path(out_dir) if out_dir is not None else default
+        names = [f"{run.path.stem}_{k:05d}.{fmt}" for k in selected]
+        pvd = folder / f"{run.path.stem}.pvd"
+        made = kind_of(folder) is None
+        if not made:
+            check_folder(folder)  # (says so when it is a file, not a folder)
+        for target in [pvd] + [folder / name for name in names]:
+            check_target(target, overwrite, "export: output")
         check_folder(folder)
         if progress and not run.finished:
             note(f"the run's status is '{run.status_state}'; exporting the "
                  f"{run.n_frames} complete frames it has")
         entries = []
-        for k in progress_bar(selected, enabled=progress and len(selected) > 1, desc="export"):
-            name = f"{run.path.stem}_{k:05d}.{fmt}"
-            mesh = frame_dataset(run, k, fmt)
-            write_atomically(folder / name, lambda tmp: mesh.save(tmp, binary=True))
-            entries.append((float(run.times[k]), name))
-        pvd = folder / f"{run.path.stem}.pvd"
-        write_atomically(pvd, lambda tmp: Path(tmp).write_text(pvd_text(entries)))
+        try:
+            for k, name in zip(progress_bar(selected, enabled=progress and len(selected) > 1,
+                                            desc="export"), names):
+                mesh = frame_dataset(run, k, fmt)
+                write_atomically(folder / name, lambda tmp: mesh.save(tmp, binary=True))
+                entries.append((float(run.times[k]), name))
+            write_atomically(pvd, lambda tmp: Path(tmp).write_text(pvd_text(entries)))
+        except BaseException:
+            if made and folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()  # (a folder this export made, left empty: nothing was written)
+            raise
     return pvd
 
 
-@click.command("export")
+@click.command("export", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("path")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="vtu", show_default=True,
               help="vtu (unstructured grid) or vtp (polydata)")
@@ -105,11 +118,13 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False) 
 @click.option("--frames", metavar="SEL", help="frames to export: all, 7, 0..10, 0..100:5, 20.., 1,4,9 [all]")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
               metavar="N", help="keep every N-th selected frame")
+@click.option("--overwrite", is_flag=True, help="replace files an earlier export wrote")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar or notes")
 @friendly
-def export_command(path, fmt, out_dir, frames, every, quiet):
+def export_command(path, fmt, out_dir, frames, every, overwrite, quiet):
     """Export a sphsim output file to VTK files (one per frame) and a ParaView .pvd."""
-    pvd = export(path, fmt=fmt, out_dir=out_dir, frames=frames, every=every, progress=not quiet)
+    pvd = export(path, fmt=fmt, out_dir=out_dir, frames=frames, every=every, progress=not quiet,
+                 overwrite=overwrite)
     if not quiet:
         click.echo(f"sphsim: wrote {pvd} and its frames", err=True)
 

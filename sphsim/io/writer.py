@@ -24,9 +24,17 @@ import numpy as np
 
 from ..version import __version__
 from ..errors import InputError, OutputError
-from .xdmf import write_xdmf
+from .files import FileLock, check_target, is_locked, kind_of, live_writer  # noqa: F401 (live_writer: the API of before)
+from .xdmf import SIDECAR_SUFFIX, sidecar_path, write_xdmf
+
+# The HDF5 format versions the file is written in: v110 (HDF5 1.10, the first with SWMR) up
+# to v114, so that HDF5 1.10-1.14 readers (ParaView, VTK's XDMF reader, older h5py) read
+# it; 'latest' with HDF5 2.0 writes layout messages those readers reject.
+LIBVER = ("v110", "v114")
 
 STATUS_BYTES = 1024
+HISTORY_BYTES = 4096  # /history: JSON list of the resumes (time, step, changed parameters)
+SIDECAR_EVERY = 5.0  # s of wall time between sidecar rewrites during a run
 FORMAT_VERSION = 1
 
 
@@ -50,20 +58,38 @@ def run_info() -> dict:
 
 
 def check_output_path(path: str | os.PathLike, overwrite: bool) -> Path:
-    """Fail early (before any work) on an output path that cannot be used."""
+    """Fail early (before any work) on an output path that cannot be used: the one rule of
+    files.check_target for the run file and its XDMF sidecar, and no other run writing it."""
     p = Path(path)
     folder = p.parent if str(p.parent) else Path(".")
+    if p.suffix.lower() == SIDECAR_SUFFIX:
+        raise InputError(f"output {p}: {SIDECAR_SUFFIX} is the name of the XDMF sidecar sphsim "
+                         f"writes beside the run file; name the run file {p.with_suffix('.h5')}")
     if not folder.is_dir():
         raise InputError(f"output {p}: the folder {folder} does not exist; create it or give "
                          "another --out path")
     if not os.access(folder, os.W_OK):
         raise InputError(f"output {p}: the folder {folder} is not writable; give another --out path")
-    if p.is_dir():
+    if kind_of(p) == "a folder":
         raise InputError(f"output {p}: is a folder; give a file name such as {p / 'out.h5'}")
-    if p.exists() and not overwrite:
-        raise InputError(f"output {p} already exists; pass --overwrite to replace it, --resume "
-                         f"{p} to continue it, or give another --out path")
+    exists = check_target(p, overwrite, "output",
+                          f"--resume {p} to continue it, or give another --out path")
+    check_target(sidecar_path(p), overwrite, f"output {p}: its XDMF sidecar",
+                 "or give another --out path")
+    if exists and is_locked(p):
+        raise InputError(f"output {p} is being written by another sphsim run{_pid_text(p)}; "
+                         "wait for it to end or stop it, or give another --out path")
     return p
+
+
+def _pid_text(p: Path) -> str:
+    """' (process N)' from the status of a run file being written, or ''."""
+    try:
+        with h5py.File(p, "r", swmr=True) as f:
+            m = re.search(r"pid (\d+)", bytes(f["status"][()]).decode(errors="replace"))
+        return f" (process {m.group(1)})" if m else ""
+    except Exception:  # noqa: BLE001 - only for the message
+        return ""
 
 
 def _fields_shape(name: str, dim: int):
@@ -156,17 +182,57 @@ class Writer:
         # frames in the file, and where the next one's rows go
         self._k = k = fr["time"].shape[0]
         self._off = int(fr["offset"][k - 1] + fr["count"][k - 1]) if k else 0
+        # the frame table as the sidecar lists it, kept here: after a failed write (a full
+        # disk) the file may not be readable back, and the sidecar must still list the frames
+        self._table = [fr[name][:k].tolist() for name in ("time", "offset", "count")]
+        self.dim = int(f.attrs["dim"])
+        self.name = str(f.attrs.get("scene_name", ""))
+        self.lock: FileLock | None = None  # held from create / resume to close
+        self._sidecar_at = 0.0  # perf_counter of the last sidecar written during the run
 
     # -- opening ------------------------------------------------------------
     @classmethod
     def create(cls, path, sim, overwrite: bool = False) -> "Writer":
+        """A new run file at path (files.check_target's rule; --overwrite replaces a
+        regular file no run is writing). It is written as a hidden temporary file, locked,
+        and given its name once it is a valid sphsim file."""
         sc = sim.scene
         p = check_output_path(path, overwrite)
-        tmp = p.with_name(p.name + ".partial")
+        tmp = p.with_name(f".{p.name}.{os.getpid()}.partial")
         try:
-            f = h5py.File(tmp, "w", libver="latest")
-        except OSError as e:
+            f = h5py.File(tmp, "w", libver=LIBVER)
+        except (OSError, ValueError) as e:
             raise InputError(f"output {p}: cannot be created ({e})") from None
+        w = None
+        try:
+            w = cls._fill(f, p, sim)
+            w.lock = FileLock(tmp)
+            f.swmr_mode = True
+            w.set_status("running", writer_tag())
+            if kind_of(p) is not None and not overwrite:
+                raise InputError(f"output {p} appeared while the run started; pass --overwrite "
+                                 "to replace it, or give another --out path")
+            if is_locked(p):  # (another run took it since the check)
+                raise InputError(f"output {p} is being written by another sphsim run; give "
+                                 "another --out path")
+            check_target(sidecar_path(p), overwrite, f"output {p}: its XDMF sidecar")
+            os.replace(tmp, p)
+        except BaseException:
+            if w is not None and w.lock is not None:
+                w.lock.release()
+            try:
+                f.close()
+            except Exception:  # noqa: BLE001 - the first error is the one to report
+                pass
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        w.write_sidecar()
+        return w
+
+    @classmethod
+    def _fill(cls, f: h5py.File, p: Path, sim) -> "Writer":
+        sc = sim.scene
         dim = sim.dim
         comp = sc["output.compression"]
         ckw = {} if comp == "none" else ({"compression": "gzip", "compression_opts": sc["output.level"]}
@@ -176,12 +242,14 @@ class Writer:
                      precision=sc["output.precision"], sim_precision=sc["scene.precision"],
                      particle_radius=sc["fluid.particle_radius"], spacing=sc["fluid.spacing"],
                      smoothing_length=sc["fluid.h"], mass=sc["fluid.mass"],
-                     rest_density=sc["fluid.rest_density"],
+                     rest_density=sc["fluid.rest_density"], scene_name=sc["scene.name"],
                      created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                      **run_info())
         f.attrs.update(attrs)
         f.create_dataset("scene", data=sc.text)
+        f.create_dataset("overrides", data=json.dumps(list(sc.overrides)))
         f.create_dataset("parameters", data=json.dumps(sc.resolved(), sort_keys=True))
+        f.create_dataset("history", data=" " * HISTORY_BYTES, dtype=f"S{HISTORY_BYTES}")
         f.create_dataset("status", data=np.bytes_(b" " * STATUS_BYTES), dtype=f"S{STATUS_BYTES}")
         f.create_dataset("domain/lo", data=np.asarray(sc["domain.lo"], float))
         f.create_dataset("domain/hi", data=np.asarray(sc["domain.hi"], float))
@@ -203,14 +271,15 @@ class Writer:
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
-        w = cls(f, p, list(sc["output.fields"]), sc["output.precision"])
-        w._tmp = tmp
-        f.swmr_mode = True
-        w.set_status("running", writer_tag())
-        # the file gets its real name once it is a valid sphsim file
-        os.replace(tmp, p)
-        write_xdmf(p, dim, sc["output.fields"], sc["output.precision"], [], [], [])
-        return w
+        return cls(f, p, list(sc["output.fields"]), sc["output.precision"])
+
+    def write_sidecar(self) -> None:
+        """The XDMF sidecar for the frames written so far (xdmf.write_xdmf)."""
+        import time as _time
+
+        self._sidecar_at = _time.perf_counter()
+        write_xdmf(self.path, self.dim, self.fields, str(self.out_dtype), *self._table,
+                   name=self.name)
 
     _resumed_wall = 0.0
     _wall0 = None
@@ -251,11 +320,15 @@ class Writer:
                 ds[k] = val
                 ds.flush()
             self._k, self._off = k + 1, off + n
+            for column, val in zip(self._table, (sim.time, off, n)):
+                column.append(val)
             if failed:
                 self.set_status("unstable", sim.unstable["message"], step=sim.steps, time=sim.time,
                                 failed_frame=k)
             else:
                 self._checkpoint(sim)
+            if _time.perf_counter() - self._sidecar_at > SIDECAR_EVERY:
+                self.write_sidecar()  # (a killed run's sidecar lists its frames too)
         except (OSError, ValueError, RuntimeError) as e:  # h5py: a failed flush (full disk) is a RuntimeError
             raise OutputError(f"writing {self.path} failed at frame {sim.frames} ({e}); the frames "
                               "before it are kept and readable") from None
@@ -286,6 +359,8 @@ class Writer:
         ds.flush()
 
     def close(self, state: str | None = None, message: str = "", sim=None) -> None:
+        """Set the final status (state None: leave it), write the sidecar, close the file
+        and release its lock. A failure to close (a full disk) sets close_failed."""
         if self.f is None:
             return
         try:
@@ -293,15 +368,11 @@ class Writer:
                 self.set_status(state, message, step=sim.steps if sim else -1,
                                 time=sim.time if sim else -1.0,
                                 failed_frame=self._failed_frame())
-            fr = self.f["frames"]
-            k = fr["time"].shape[0]
-            times = fr["time"][...]
-            offs = fr["offset"][...]
-            counts = fr["count"][...]
-            dim = int(self.f.attrs["dim"])
+        except (OSError, ValueError, RuntimeError):
+            self.close_failed = True
+        self.write_sidecar()  # before the file closes: the lock still holds it
+        try:
             self.f.close()
-            write_xdmf(self.path, dim, self.fields, str(self.out_dtype), times[:k], offs[:k],
-                       counts[:k])
         except (OSError, ValueError, RuntimeError):
             # HDF5 keeps a file it could not flush (a full disk) open, and its own clean-up
             # at the interpreter's exit then crashes (seen with h5py 3.x on HDF5 1.14): the
@@ -312,6 +383,9 @@ class Writer:
             except Exception:  # noqa: BLE001 - closing a broken file must not hide the first error
                 pass
         self.f = None
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     def _failed_frame(self) -> int:
         try:
@@ -325,32 +399,11 @@ def writer_tag() -> str:
     return f"written by pid {os.getpid()} on {socket.gethostname()}"
 
 
-def live_writer(message: str) -> int | None:
-    """The pid of a process on this machine that is still writing a "running" file
-    (its status message is writer_tag()), or None."""
-    m = re.search(r"pid (\d+) on (\S+)", message)
-    if not m or m.group(2) != socket.gethostname() or int(m.group(1)) == os.getpid():
-        return None
-    pid = int(m.group(1))
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return None
-    except PermissionError:
-        return pid
-    try:  # a killed process not yet reaped by its parent is a zombie: it writes nothing
-        if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
-            return None
-    except (OSError, IndexError):
-        pass
-    return pid
-
-
 def rebuild_file(p: Path) -> None:
     """Copy every object of p (readable in SWMR mode) into a fresh file that replaces it;
     the copies keep their chunking, filters and growable shapes."""
     tmp = p.with_name(p.name + ".partial")
-    with h5py.File(p, "r", swmr=True) as src, h5py.File(tmp, "w", libver="latest") as dst:
+    with h5py.File(p, "r", swmr=True) as src, h5py.File(tmp, "w", libver=LIBVER) as dst:
         for k, v in src.attrs.items():
             dst.attrs[k] = v
         for name in src:

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..console import friendly, note, progress_bar
 from ..errors import InputError, SphsimError
-from ..io.files import check_folder, write_atomically
+from ..io.files import check_folder, check_target, write_atomically
 from ..io.reader import Run, open_run
 from ..jit import jit
 
@@ -128,12 +128,20 @@ def plan_output(run_path: Path, out: str | None, still: float | None) -> Output:
     return Output(kind, path)
 
 
-def check_output(output: Output) -> None:
-    """Check output can be written: its folder exists (PNG folders are made) and takes files."""
+def check_output(output: Output, frames=(), overwrite: bool = False) -> None:
+    """Check output can be written: its folder exists (PNG folders are made) and takes files,
+    and no file is replaced without overwrite (the rule of files.check_target, as `sphsim
+    run` has it)."""
     if output.kind != "pngdir" and output.path.is_dir():
         raise InputError(f"cannot write {output.path}: it is a folder")
     if output.kind != "pngdir" and not output.folder.is_dir():
         raise InputError(f"cannot write {output.path}: folder {output.folder} does not exist")
+    if output.kind == "pngdir":
+        if output.path.is_dir():
+            for k in frames:
+                check_target(output.path / f"frame_{k:05d}.png", overwrite, "render: output")
+    else:
+        check_target(output.path, overwrite, "render: output")
     check_folder(output.folder)
 
 
@@ -695,7 +703,8 @@ def _report_run_state(run: Run) -> None:
 
 
 def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", clim=None,
-           size=(1280, 720), camera=None, surface=False, still=None, progress=True) -> Path:
+           size=(1280, 720), camera=None, surface=False, still=None, progress=True,
+           overwrite=False) -> Path:
     """Render the run at path; return the output path.
 
     out: .mp4, .gif, a folder for PNG frames (ends in '/', has no suffix, or
@@ -708,6 +717,7 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
     surface: draw a fluid surface instead of particles
     still: scene time (s): one PNG of the frame nearest it
     progress: progress bar and notes on stderr
+    overwrite: replace an existing output file (else it is refused)
     """
     if isinstance(size, str):
         size = parse_size(size)
@@ -726,7 +736,7 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
                 f"{output.path} is one image but {len(selected)} frames are selected: "
                 "use --still T, a single frame (--frames 7), or a folder for PNG frames"
             )
-        check_output(output)
+        check_output(output, selected, overwrite)
         _prepare_offscreen_gl()
         if output.kind == "mp4":
             size = (size[0] + size[0] % 2, size[1] + size[1] % 2)
@@ -765,7 +775,7 @@ def _select(run: Run, frames, every: int, still) -> list[int]:
 
 # -- the command ----------------------------------------------------------
 
-@click.command("render")
+@click.command("render", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("path")
 @click.option("--out", "-o", metavar="PATH", help="out.mp4, out.gif, a folder DIR/ for PNG frames, or a .png "
               "with --still [default: the input's name with .mp4]")
@@ -784,14 +794,15 @@ def _select(run: Run, frames, every: int, still) -> list[int]:
 @click.option("--surface", is_flag=True, help="draw the fluid surface instead of particles")
 @click.option("--still", type=float, metavar="T",
               help="one PNG of the frame nearest scene time T (s)")
+@click.option("--overwrite", is_flag=True, help="replace an existing output file")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar or notes")
 @friendly
 def render_command(path, out, frames, every, fps, color_by, clim, size, camera, surface, still,
-                   quiet):
+                   overwrite, quiet):
     """Render a sphsim output file to a movie, PNG frames, or a still image."""
     written = render(path, out=out, frames=frames, every=every, fps=fps, color_by=color_by,
                      clim=clim, size=parse_size(size), camera=camera, surface=surface,
-                     still=still, progress=not quiet)
+                     still=still, progress=not quiet, overwrite=overwrite)
     if not quiet:
         click.echo(f"sphsim: wrote {written}", err=True)
 

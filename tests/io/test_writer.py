@@ -198,7 +198,7 @@ def test_resume_refuses_a_file_of_another_scene(complete_run, in_tmp, cli):
     t["emitter"] = [{"position": [0.3, 0.2], "direction": [1.0, 0.0], "speed": 1.0, "radius": 0.03}]
     write_scene("e.toml", t)
     res = cli("run", "e.toml", "--resume", "copy.h5", "-q")
-    assert res.exit_code == 2 and "emitters differ" in res.stderr
+    assert res.exit_code == 2 and "the scene differs from the run's: emitter.0." in res.stderr
     with h5py.File(in_tmp / "other.h5", "w") as f:
         f["x"] = 1
     res = cli("run", str(scene), "--resume", "other.h5", "-q")
