@@ -39,6 +39,12 @@ def friendly(command):
             return command(*args, **kwargs)
         except SphsimError as e:
             fail(e)
+        except MemoryError:
+            # (after the size check: other processes took the memory, or the estimate fell short)
+            from .errors import InputError
+
+            fail(InputError("out of memory: the scene needs more memory than this machine has "
+                            "free; use a coarser fluid.spacing or smaller blocks and emitters"))
         except KeyboardInterrupt:
             click.echo("sphsim: interrupted", err=True)
             sys.exit(130)

@@ -281,9 +281,11 @@ def test_a_tiny_or_huge_spacing_or_h_is_a_scene_error(key, value):
     # got its upper end; found by the mutated-scenes fuzz with ten times the examples
     t = small_scene(3)
     t["fluid"][key] = value
+    if key == "h":
+        del t["fluid"]["h_ratio"]  # (both given is an error of its own)
     with pytest.raises(SceneError) as e:
         parse_scene(toml_text(t), "<fuzz>")
-    assert "out of range" in str(e.value), str(e.value)
+    assert "out of range" in str(e.value) or "too large" in str(e.value), str(e.value)
 
 
 def test_every_shipped_scene_loads_under_the_fuzz_checks():

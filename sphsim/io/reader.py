@@ -156,7 +156,7 @@ class Run:
         bad[1:] |= t[1:] < t[:-1]
         if bad.any():
             ks = np.flatnonzero(bad)
-            shown = ", ".join(f"{k} (time {t[k]!r}, offset {off[k]:.0f}, count {cnt[k]:.0f})"
+            shown = ", ".join(f"{k} (time {float(t[k])!r}, offset {off[k]:.0f}, count {cnt[k]:.0f})"
                               for k in ks[:3]) + (" ..." if len(ks) > 3 else "")
             raise InputError(f"{self.path} is damaged: its frame table (/frames) has "
                              f"{len(ks)} bad frame{'s' if len(ks) > 1 else ''}: {shown}; a "

@@ -51,6 +51,8 @@ def xdmf_text(path: Path, dim: int, fields, precision: str, times, offsets, coun
         grids.append(f'<Grid Name="frame" GridType="Uniform"><Time Value="{float(t):.9g}"/>'
                      f'<Topology TopologyType="Polyvertex" NumberOfElements="{cnt}"/>'
                      f'<Geometry GeometryType="{geo}">{hs("position", dim)}</Geometry>{attrs}</Grid>')
+    # XML cannot hold control characters even escaped: they are written as \xNN
+    name = "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in name)
     info = f'<Information Name="scene" Value={quoteattr(name)}/>' if name else ""
     return ('<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>'
             f'<Grid Name="particles" GridType="Collection" CollectionType="Temporal">{info}\n'

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -17,10 +18,11 @@ from typing import Any
 from ..errors import SceneError
 from ..physics.kernels import lattice_sum
 from .particles import Emitter
-from .params import (ARRAY_TABLES, AUTO, BY_NAME, FIELDS, PARAMS, REQUIRED, SINGLE_TABLES, Param,
-                     table_params)
+from .params import (ARRAY_TABLES, AUTO, BY_NAME, FIELDS, MAX_MAGNITUDE, PARAMS, REQUIRED, SINGLE_TABLES,
+                     Param, table_params)
 
 BUILTIN_DAMBREAK = "dambreak.toml"
+MAX_SCENE_BYTES = 1 << 20  # a scene is a page of TOML; more is not a scene (/dev/zero)
 
 
 @dataclass
@@ -84,7 +86,23 @@ def load_scene(path: str | Path | None = None, overrides: list[str] | None = Non
     if p.is_dir():
         raise SceneError(f"{p}: is a folder, not a scene file. Give the path of a .toml scene.")
     try:
-        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) is dropped
+        st = p.stat()  # (stat does not open: a FIFO would block an open until written to)
+    except OSError as e:
+        raise SceneError(f"{p}: cannot be read ({e.strerror or e}). Give a readable UTF-8 TOML "
+                         "file.") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SceneError(f"{p}: is not a regular file (a device, FIFO or socket). Give the path "
+                         "of a .toml scene file.")
+    if st.st_size > MAX_SCENE_BYTES:
+        raise SceneError(f"{p}: is {st.st_size:,} bytes; a scene file is at most "
+                         f"{MAX_SCENE_BYTES:,} bytes of TOML. Give the path of a .toml scene.")
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_SCENE_BYTES + 1)  # (bounded: the file may grow after the check)
+        if len(raw) > MAX_SCENE_BYTES:
+            raise SceneError(f"{p}: is more than {MAX_SCENE_BYTES:,} bytes; a scene file is "
+                             "TOML text. Give the path of a .toml scene.")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Windows editors) is dropped
     except (OSError, UnicodeDecodeError) as e:
         raise SceneError(f"{p}: cannot be read ({e}). Give a readable UTF-8 TOML file.") from None
     return parse_scene(text, str(p), overrides or [])
@@ -96,6 +114,10 @@ def parse_scene(text: str, source: str = "<scene>", overrides: list[str] | None 
     except tomllib.TOMLDecodeError as e:
         raise _fail(source, "", f"TOML syntax error: {e}. Fix the syntax at that line "
                                 "(strings need quotes, tables look like [fluid]).") from None
+    fl = raw.get("fluid", {})
+    if isinstance(fl, dict) and "h" in fl and "h_ratio" in fl:
+        raise _fail(source, "[fluid]", "give either h (m) or h_ratio (h / spacing), not both: "
+                    "h would win and h_ratio be ignored")
     overrides = list(overrides or [])
     for ov in overrides:
         _apply_override(raw, ov, source)
@@ -124,6 +146,9 @@ def _parse_value(text: str) -> Any:
 def _apply_override(raw: dict, ov: str, source: str) -> None:
     if "=" not in ov:
         raise SceneError(f"--set {ov!r}: expected table.key=value, e.g. --set fluid.spacing=0.01")
+    if not ov.isprintable():  # a line break would let the value add TOML of its own
+        raise SceneError(f"--set {ov!r}: holds a line break or another control character; give "
+                         "one table.key=value per --set")
     name, value = ov.split("=", 1)
     parts = name.strip().split(".")
     where = f"--set {_shown(name.strip())}"
@@ -133,6 +158,10 @@ def _apply_override(raw: dict, ov: str, source: str) -> None:
         if not isinstance(raw[table], dict):
             raise SceneError(f"{where}: [{table}] is not a table in {source}")
         raw[table][key] = _parse_value(value.strip())
+        if table == "fluid" and key in ("h", "h_ratio"):
+            # the one given on the command line sets the smoothing radius; the file's other
+            # way of giving it goes
+            raw[table].pop("h_ratio" if key == "h" else "h", None)
     elif len(parts) == 3 and parts[0] in ARRAY_TABLES:
         table, idx, key = parts
         items = raw.get(table, [])
@@ -166,6 +195,9 @@ def _check_value(p: Param, v: Any, dim: int, source: str, where: str) -> Any:
         x = float(x)
         if not math.isfinite(x):
             raise bad(f"must be finite, got {x}; give a number in {p.unit}")
+        if abs(x) > MAX_MAGNITUDE:
+            raise bad(f"{x:g} is too large: every number in a scene is at most "
+                      f"{MAX_MAGNITUDE:g} in size ({p.unit})")
         return x
 
     def in_range(x):
@@ -331,6 +363,10 @@ def _resolve(sc: Scene) -> None:
         if v["domain.periodic"][a] and (hi[a] - lo[a]) < 3 * h:
             raise fail("[domain] periodic", f"periodic axis {a} is {hi[a] - lo[a]:g} m long; it "
                        f"must be at least 3 h = {3 * h:g} m")
+    out = v["output.path"]
+    if not out.strip() or not out.isprintable():
+        raise fail("[output] path", f"{out!r} is not a usable file name: give a name without "
+                   "control characters (such as NUL or a line break), e.g. \"out.h5\"")
     if v["output.fields"] and "position" not in v["output.fields"]:
         v["output.fields"] = ["position"] + v["output.fields"]
     v["output.fields"] = [f for f in FIELDS if f in v["output.fields"]]
@@ -362,6 +398,12 @@ def _resolve(sc: Scene) -> None:
             if _box_overlap(b["lo"], b["hi"], ob["lo"], ob["hi"]):
                 raise fail(where, f"overlaps obstacle #{j}; particles cannot start inside an "
                            "obstacle: move or split the block")
+        for j, other in enumerate(sc.blocks[:i]):
+            # (a shared face is fine: the lattices are cut at the faces)
+            if _box_overlap(b["lo"], b["hi"], other["lo"], other["hi"]):
+                raise fail(where, f"overlaps [[block]] #{j}: the particles of both would start "
+                           "on top of each other (twice the rest density there); make the blocks "
+                           "touch at most, or merge them into one")
     for i, e in enumerate(sc.emitters):
         where = f"[[emitter]] #{i}"
         n = math.sqrt(sum(x * x for x in e["direction"]))
@@ -376,6 +418,10 @@ def _resolve(sc: Scene) -> None:
         for j, ob in enumerate(sc.obstacles):
             if all(ob["lo"][a] <= p[a] <= ob["hi"][a] for a in range(dim)):
                 raise fail(where, f"nozzle is inside obstacle #{j}; move it out")
+        for j, b in enumerate(sc.blocks):
+            if all(b["lo"][a] < p[a] < b["hi"][a] for a in range(dim)):
+                raise fail(where, f"nozzle (position {p}) is inside [[block]] #{j}: it would emit "
+                           "particles on top of the block's; move it out of the block")
         if e["stop"] <= e["start"]:
             raise fail(f"{where} stop", "must be after start")
         if e["radius"] < 0.5 * s:

@@ -15,6 +15,11 @@ from dataclasses import dataclass
 from typing import Any
 
 REQUIRED = object()  # marker: no default, the scene must give it
+# Every number a scene gives is at most this in size (SI units), whatever its own range:
+# products and squares of such numbers (c^2, rho0 c^2, max_speed x c, positions x gravity)
+# stay finite in float64 and float32 instead of overflowing into inf, NaN or an
+# OverflowError (found with values of 1e200 and 1e308).
+MAX_MAGNITUDE = 1e12
 AUTO = None  # marker: default computed from other parameters (documented)
 
 
@@ -239,7 +244,7 @@ PARAMS: tuple[Param, ...] = (
       "Particles emitted per second; 0 means the rate at which the stream enters at rest density "
       "(one nozzle layer every spacing/speed seconds).", lo=0.0),
     P("emitter", "start", "float", "s", 0.0, "Time the stream starts.", lo=0.0),
-    P("emitter", "stop", "float", "s", 1e30, "Time the stream stops.", lo=0.0),
+    P("emitter", "stop", "float", "s", MAX_MAGNITUDE, "Time the stream stops (default: never).", lo=0.0),
     P("emitter", "max_particles", "int", "-", 10000, "Most particles this emitter adds.", lo=0,
       hi=100_000_000),
     # obstacle: [[obstacle]]
@@ -266,6 +271,7 @@ def reference_markdown() -> str:
         "`[[emitter]]` and `[[obstacle]]` may repeat. Any parameter can be overridden on the command",
         "line with `--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",
         "Unknown keys are rejected. 'dim-vector' values have `scene.dim` components; y is up.",
+        f"Every number is finite and at most {MAX_MAGNITUDE:g} in size (SI units), whatever its range.",
         "",
     ]
     for table in SINGLE_TABLES + ARRAY_TABLES:

@@ -52,18 +52,31 @@ def check_size(sc: Scene) -> int:
     # the Stepper's arrays (the neighbour list as if full rows of 1.5 lattice neighbours)
     per = (5 * dim + 2) * item + 16 + 1 + 12 + 4 * (int(1.5 * lat) + 8) + 8 + 12
     need = count * per
-    try:
-        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        mem = 0
+    mem = available_memory()
     if count > L.MAX_PARTICLES or (mem and need > mem):
         limit = (f"the solver's limit of {L.MAX_PARTICLES:,}" if count > L.MAX_PARTICLES else
-                 f"this machine's {mem / 2**30:.1f} GiB of memory (it would need "
+                 f"the {mem / 2**30:.1f} GiB of memory available now (it would need "
                  f"{need / 2**30:.3g} GiB)")
         raise SceneError(f"{sc.source}: the scene would hold {count:.4g} particles, more than "
                          f"{limit}; use a coarser fluid.spacing (now {s:g} m) or smaller blocks "
                          "and emitters")
     return count
+
+
+def available_memory() -> int:
+    """Bytes of memory available now (Linux MemAvailable: free plus reclaimable cache), else
+    the total; 0 when unknown. The total passed 8e7 particles that then failed allocating."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 0
 
 
 ENERGY_EVERY = 10  # steps between checks of the energy watch

@@ -203,3 +203,73 @@ def test_select_frames_every(block3d):
         assert run.select_frames("all", every=2) == [0, 2]
         with pytest.raises(InputError, match="--every"):
             run.select_frames(None, every=0)
+
+
+# -- damaged and foreign files (issue 21) --------------------------------------------------
+
+
+@pytest.mark.parametrize("name, value", [("position", np.zeros(100, np.float32)),
+                                         ("position", np.array([b"ab"] * 100)),
+                                         ("velocity", np.zeros((100, 3), np.float32)),
+                                         ("id", np.zeros(100, np.float32))])
+def test_a_particle_dataset_of_the_wrong_shape_or_kind(tmp_path, name, value):
+    path = _synth.block_2d(tmp_path / "b.h5")
+    with h5py.File(path, "a") as f:
+        del f[f"particles/{name}"]
+        f[f"particles/{name}"] = value
+    with pytest.raises(InputError, match=rf"/particles/{name} holds .* not \(rows"):
+        open_run(path)
+
+
+@pytest.mark.parametrize("column, k, value, words", [
+    ("time", 1, np.nan, "(time nan,"), ("time", 2, -1.0, "frame"), ("count", 1, -5, "count -5"),
+    ("offset", 2, 2**62, "offset"), ("count", 0, 2**50, "count")])
+def test_a_damaged_frame_table_names_its_bad_frames(tmp_path, column, k, value, words):
+    path = _synth.block_2d(tmp_path / "b.h5", n_frames=3)
+    with h5py.File(path, "a") as f:
+        f[f"frames/{column}"][k] = value
+    with pytest.raises(InputError, match="its frame table") as e:
+        open_run(path)
+    assert words in str(e.value) and f"{k} (time" in str(e.value)
+
+
+def test_external_links_and_virtual_datasets_are_refused(tmp_path):
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["x"] = np.zeros((10, 2), np.float32)
+    path = _synth.block_2d(tmp_path / "link.h5")
+    with h5py.File(path, "a") as f:
+        f["particles/extra"] = h5py.ExternalLink(str(other), "/x")
+    with pytest.raises(InputError, match="external link to"):
+        open_run(path)
+    path = _synth.block_2d(tmp_path / "vds.h5")
+    with h5py.File(path, "a") as f:
+        layout = h5py.VirtualLayout(shape=(10, 2), dtype="f4")
+        layout[:] = h5py.VirtualSource(str(other), "x", shape=(10, 2))
+        f.create_virtual_dataset("extra", layout)
+    with pytest.raises(InputError, match="stored in other files"):
+        open_run(path)
+
+
+def test_a_frame_has_every_stored_field_by_default_and_rows_in_id_order_on_request(tmp_path):
+    frames = []
+    rng = np.random.default_rng(1)
+    base = _synth.lattice([0, 0], [0.5, 0.5], 0.05)
+    for k in range(3):  # rows shuffled differently in each frame, as the solver sorts them
+        order = rng.permutation(len(base))
+        frames.append({"position": base[order] + 0.01 * k, "id": order.astype(np.int64)})
+    path = _synth.write_run(tmp_path / "s.h5", frames, dim=2, spacing=0.05)
+    with open_run(path) as run:
+        assert set(run.frame(0)) == set(run.fields) == {"position", "velocity", "density",
+                                                        "pressure", "id"}
+        stored = run.frame(1)
+        assert not np.array_equal(stored["id"], np.arange(len(base)))
+        by_id = run.frame(1, order="id")
+        np.testing.assert_array_equal(by_id["id"], np.arange(len(base)))
+        np.testing.assert_allclose(by_id["position"], base + 0.01, rtol=1e-6)
+        assert set(run.frame(2, fields=("position",), order="id")) == {"position"}
+        track = run.trajectory([7, 3])  # (frames, particles, dim)
+        assert track.shape == (3, 2, 2)
+        np.testing.assert_allclose(track[:, 0], [base[7] + 0.01 * k for k in range(3)], rtol=1e-6)
+        assert run.trajectory(3).shape == (3, 2)
+        assert np.isnan(run.trajectory([10**6])).all()  # not in any frame

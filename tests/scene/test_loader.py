@@ -92,14 +92,14 @@ BAD = {
                    ["[fluid] spacing", "must be finite"]),
     "h-ratio-below-one": (edit(**{"fluid.h_ratio": 0.8}), [],
                           ["[fluid] h_ratio", "out of range", "above 1"]),
-    "h-below-spacing": (edit(**{"fluid.h": 0.01}), [],
+    "h-below-spacing": (edit(**{"fluid.h": 0.01, "fluid.h_ratio": None}), [],
                         ["[fluid] h", "below the spacing", "Use h > spacing"]),
     # h = spacing: no lattice neighbour within h (the kernels vanish at r = h); with Morris
     # viscosity this was a ZeroDivisionError traceback (its lattice factor is 0), found by
     # running random valid scenes
     "h-ratio-one": (edit(**{"fluid.h_ratio": 1.0}), [],
                     ["[fluid] h_ratio", "out of range", "above 1"]),
-    "h-equal-to-spacing": (edit(**{"fluid.h": 0.02}), [],
+    "h-equal-to-spacing": (edit(**{"fluid.h": 0.02, "fluid.h_ratio": None}), [],
                            ["[fluid] h", "equal to the spacing", "Use h > spacing"]),
     "missing-required": (edit(**{"domain.hi": None}), [],
                          ["[domain] hi", "missing", "add `hi = ...`"]),
@@ -159,13 +159,37 @@ BAD = {
     "set-h-below-spacing": (edit(), ["fluid.h=0.001"], ["[fluid] h", "below the spacing", "--set fluid.h=0.001"]),
     # a fixed h with a much finer spacing: once a lattice sum over millions of points that
     # hung (h/spacing = 400 took over a minute); now refused before any work
-    "set-spacing-far-below-h": (edit(**{"fluid.h": 0.4}), ["fluid.spacing=0.001"],
+    "set-spacing-far-below-h": (edit(**{"fluid.h": 0.4, "fluid.h_ratio": None}), ["fluid.spacing=0.001"],
                                 ["[fluid] h", "400 x the spacing", "more than 6 x",
                                  "--set fluid.spacing=0.001"]),
+    # numbers whose squares and products overflowed (OverflowError, ZeroDivisionError, inf
+    # energies and RuntimeWarnings)
+    "huge-duration": (edit(), ["time.duration=1e308"], ["[time] duration", "too large", "1e+12"]),
+    "huge-sound-speed": (edit(), ["eos.sound_speed=1e200"], ["[eos] sound_speed", "too large"]),
+    "huge-max-speed": (edit(), ["watch.max_speed=1e200"], ["[watch] max_speed", "too large"]),
+    "huge-max-density": (edit(), ["watch.max_density_ratio=1e308"], ["[watch] max_density_ratio",
+                                                                      "too large"]),
+    "huge-domain": (edit(), ["domain.lo=[-1e308,-1e308]"], ["[domain] lo", "too large"]),
+    "huge-k": (edit(eos={"model": "linear", "k": 1e308}), [], ["[eos] k", "too large"]),
+    "huge-emitter-speed": (edit(emitter=[dict(EMITTER, speed=1e308)]), [],
+                           ["[[emitter]] #0 speed", "too large"]),
+    "nul-in-output-path": (edit(**{"output.path": "a\u0000b.h5"}), [],
+                           ["[output] path", "'a\\x00b.h5' is not a usable file name"]),
+    "set-with-a-line-break": (edit(), ["fluid.spacing=0.02\n[fluid]\nmass=1"],
+                              ["--set 'fluid.spacing=0.02\\n[fluid]", "line break"]),
+    "h-and-h-ratio": (edit(**{"fluid.h": 0.05}), [], ["[fluid]", "either h", "h_ratio", "not both"]),
+    "blocks-identical": (edit(block=[{"lo": [0.0, 0.0], "hi": [0.2, 0.2]}] * 2), [],
+                         ["[[block]] #1", "overlaps [[block]] #0", "touch at most"]),
+    "blocks-overlapping": (edit(block=[{"lo": [0.0, 0.0], "hi": [0.2, 0.2]},
+                                       {"lo": [0.1, 0.1], "hi": [0.3, 0.2]}]), [],
+                           ["[[block]] #1", "overlaps [[block]] #0"]),
+    "nozzle-inside-a-block": (edit(emitter=[dict(EMITTER, position=[0.1, 0.1])]), [],
+                              ["[[emitter]] #0", "inside [[block]] #0"]),
 }
 
 
-FLAG_ERRORS = {"set-unknown-table", "set-without-value", "set-bad-index", "set-index-of-single-block"}
+FLAG_ERRORS = {"set-unknown-table", "set-without-value", "set-bad-index", "set-index-of-single-block",
+               "set-with-a-line-break"}
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
@@ -213,6 +237,24 @@ def test_missing_folder_and_unreadable_scene_files(command, in_tmp, cli):
         assert "Traceback" not in res.output
     with pytest.raises(SceneError, match="no such scene file"):
         load_scene(in_tmp / "missing.toml")
+
+
+def test_a_scene_that_is_a_device_a_fifo_or_huge_is_refused_without_reading(in_tmp, cli):
+    import os
+
+    os.mkfifo(in_tmp / "fifo.toml")  # an open would block until someone writes
+    (in_tmp / "big.toml").write_bytes(b"# " + b"x" * (1 << 20) + b"\n")
+    for name, part in (("/dev/zero", "is not a regular file"), ("fifo.toml", "is not a regular file"),
+                       ("big.toml", "a scene file is at most 1,048,576 bytes")):
+        res = cli("run", name, "-q")
+        assert res.exit_code == 2 and part in res.stderr, res.output
+        assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_two_blocks_that_share_a_face_are_fine():
+    sc = parse_scene(edit(block=[{"lo": [0.0, 0.0], "hi": [0.2, 0.1]},
+                                 {"lo": [0.0, 0.1], "hi": [0.2, 0.2]}]), "ok.toml")
+    assert len(sc.blocks) == 2
 
 
 # -- good scenes --------------------------------------------------------------------------------
