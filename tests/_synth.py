@@ -21,7 +21,7 @@ def lattice(lo, hi, spacing):
 def write_run(path, frames, *, dim, spacing, times=None, domain=None, obstacles=(),
               state="complete", failed_frame=-1, precision="float32",
               fields=("position", "velocity", "density", "pressure", "id"),
-              gravity=None, rest_density=1000.0):
+              gravity=None, rest_density=1000.0, libver=("v110", "v114")):
     """Write a sphsim file.
 
     frames: list of dicts with "position" (n, dim) and optionally "velocity",
@@ -35,7 +35,7 @@ def write_run(path, frames, *, dim, spacing, times=None, domain=None, obstacles=
     params = {"particles.spacing": spacing, "output.fields": list(fields)}
     if gravity is not None:
         params["gravity.g"] = list(gravity)
-    with h5py.File(path, "w", libver="latest") as f:
+    with h5py.File(path, "w", libver=libver) as f:  # (the format sphsim writes)
         a = f.attrs
         a["format"] = "sphsim"
         a["format_version"] = 1

@@ -695,8 +695,11 @@ def _report_run_state(run: Run) -> None:
         where = f" at frame {failed}" if failed >= 0 else ""
         t = run.status.get("time", float("nan"))
         note(f"the run went unstable{where} (t = {t:.4g} s); {have}")
+    elif state == "running" and run.killed:
+        note(f"the run's writer was killed before it finished; {have} (`sphsim repair "
+             f"{run.path}` marks it interrupted)")
     elif state == "running":
-        note(f"the run has not finished (still being written, or its process was killed); {have}")
+        note(f"the run is still being written; {have}")
     else:
         message = run.status.get("message") or ""
         note(f"the run stopped early ({state}{': ' + message if message else ''}); {have}")
