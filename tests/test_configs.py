@@ -66,3 +66,28 @@ def test_shipped_scene_starts_at_rest_density(path, cli):
     assert s["particles"] == sum(
         int(np.prod([np.floor((b - a) / sc["fluid.spacing"] + 1e-9) for a, b in zip(blk["lo"], blk["hi"])]))
         for blk in sc.blocks)
+
+
+def test_the_package_ships_every_scene_of_configs():
+    # sphsim/scenes/ is what a pip install has (`sphsim bench --accuracy` reads the reference
+    # problems from it); configs/ keeps the same files for the source tree and the README
+    from sphsim.bench.metrics import REFERENCES, configs_dir
+    from sphsim.scene.loader import builtin_scene_names, builtin_scenes_dir
+
+    assert configs_dir() == builtin_scenes_dir()
+    assert builtin_scenes_dir().parent.name == "sphsim"
+    assert builtin_scene_names() == [p.stem for p in SCENES]
+    for p in SCENES:
+        assert (builtin_scenes_dir() / p.name).read_bytes() == p.read_bytes(), p.name
+    assert set(REFERENCES) <= set(builtin_scene_names())
+
+
+def test_a_shipped_scene_runs_by_name_from_any_folder(in_tmp, cli):
+    res = cli("run", "tank2d", "--out", "t.h5", "--max-steps", "1", "-q")
+    assert res.exit_code == 0, res.output
+    assert status_of("t.h5")["step"] == 1
+    (in_tmp / "tank2d").mkdir()  # a folder of that name in the working folder comes first
+    res = cli("run", "tank2d", "-q")
+    assert res.exit_code == 2 and "is a folder" in res.stderr
+    res = cli("run", "no_such_scene", "-q")
+    assert res.exit_code == 2 and "or the name of a shipped one: dambreak," in res.stderr

@@ -62,10 +62,12 @@ HEIGHT_BAND_SPACINGS = 2.0
 
 
 def configs_dir() -> Path:
-    """The shipped scenes (configs/ next to the package)."""
-    import sphsim
+    """The shipped scenes: the package's own scene files (sphsim/scenes/, installed with
+    it; configs/ in the source tree holds the same files), so `sphsim bench --accuracy`
+    works from a pip install."""
+    from ..scene.loader import builtin_scenes_dir
 
-    return Path(sphsim.__file__).resolve().parents[1] / "configs"
+    return builtin_scenes_dir()
 
 
 # ---------------------------------------------------------------------------

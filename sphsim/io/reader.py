@@ -586,7 +586,8 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
 
     Accepted (combine with commas): "all" (or None/empty), "7", "0..10"
     (inclusive), "5.." (to the last frame), "..20", any range with a step
-    "0..100:5". Example: "0..10,20,30..:10".
+    "0..100:5". Example: "0..10,20,30..:10". A range is cut to the run as a Python
+    slice is (0..100 of a 76-frame run is 0..75); a single frame must be in it.
     """
     if spec is None or spec.strip().lower() in ("", "all"):
         return list(range(n_frames))
@@ -613,17 +614,19 @@ def _parse_frame_part(part: str, last: int, spec: str) -> range:
         step = int(step_text)
     if body.isdigit():
         start = stop = int(body)
-    else:
-        m = _RANGE.match(body)
-        if not m:
-            raise bad
-        start = int(m.group(1)) if m.group(1) else 0
-        stop = int(m.group(2)) if m.group(2) else last
-    for k in (start, stop):
-        if k > last:
-            raise InputError(
-                f"frame {k} is outside the run: it has {last + 1} frames (0..{last})"
-            )
+        if start > last:
+            raise InputError(f"frame {start} is outside the run: it has {last + 1} frames (0..{last})")
+        return range(start, stop + 1, step)
+    m = _RANGE.match(body)
+    if not m:
+        raise bad
+    start = int(m.group(1)) if m.group(1) else 0
+    stop = int(m.group(2)) if m.group(2) else last
     if start > stop:
         raise InputError(f"frame range {body!r} is empty: its start is after its end")
+    # a range is cut to the run like a Python slice: 0..100:5 of a 76-frame run is 0..75:5
+    if start > last:
+        raise InputError(f"frame range {body!r} selects no frame: the run has {last + 1} frames "
+                         f"(0..{last})")
+    stop = min(stop, last)
     return range(start, stop + 1, step)

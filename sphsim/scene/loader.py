@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import stat
 import tomllib
 from dataclasses import dataclass, field
@@ -75,14 +76,32 @@ def builtin_scene_text(name: str = BUILTIN_DAMBREAK) -> str:
     return resources.files("sphsim").joinpath("scenes", name).read_text()
 
 
+def builtin_scenes_dir() -> Path:
+    """The folder of the scenes shipped in the package (sphsim/scenes/*.toml)."""
+    return Path(__file__).resolve().parents[1] / "scenes"
+
+
+def builtin_scene_names() -> list[str]:
+    """Names of the shipped scenes, for `sphsim run NAME` (dambreak, tank2d, ...)."""
+    return sorted(p.stem for p in builtin_scenes_dir().glob("*.toml"))
+
+
 def load_scene(path: str | Path | None = None, overrides: list[str] | None = None) -> Scene:
-    """Load a scene file (None: the built-in dam break) and apply overrides."""
+    """Load a scene file and apply `table.key=value` overrides. path: a TOML file, the
+    name of a shipped scene (`martin_moyce_2d`, see builtin_scene_names(); a file of that
+    name in the working folder comes first), or None for the built-in dam break."""
     if path is None:
         return parse_scene(builtin_scene_text(), "<builtin dambreak.toml>", overrides or [])
     p = Path(path)
+    name = str(path)
+    if not p.exists() and "/" not in name and os.sep not in name:
+        stem = name[:-5] if name.endswith(".toml") else name
+        if stem in builtin_scene_names():
+            return parse_scene(builtin_scene_text(f"{stem}.toml"), f"<builtin {stem}.toml>",
+                               overrides or [])
     if not p.exists():
-        raise SceneError(f"{p}: no such scene file. Give the path of a .toml scene "
-                         f"(examples are in configs/).")
+        raise SceneError(f"{p}: no such scene file. Give the path of a .toml scene, or the name "
+                         f"of a shipped one: {', '.join(builtin_scene_names())}.")
     if p.is_dir():
         raise SceneError(f"{p}: is a folder, not a scene file. Give the path of a .toml scene.")
     try:

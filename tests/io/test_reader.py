@@ -173,8 +173,17 @@ def test_parse_frames(spec, expected):
 
 def test_parse_frames_out_of_range_message():
     with pytest.raises(InputError) as e:
-        parse_frames("0..40", 12)
+        parse_frames("40", 12)
     assert str(e.value) == "frame 40 is outside the run: it has 12 frames (0..11)"
+    with pytest.raises(InputError) as e:
+        parse_frames("40..50", 12)
+    assert str(e.value) == "frame range '40..50' selects no frame: the run has 12 frames (0..11)"
+
+
+def test_ranges_are_cut_to_the_run_like_slices():
+    # docs/render.md's --frames 0..100:5 on the README's run of 76 frames
+    assert parse_frames("0..100:5", 76) == list(range(0, 76, 5))
+    assert parse_frames("70..", 76) == list(range(70, 76))
 
 
 @pytest.mark.parametrize("spec", ["a..b", "1..2:0", "1-3", "1..2..3", "-1"])
@@ -191,11 +200,11 @@ def test_parse_frames_empty_range():
 @given(n=st.integers(1, 200), a=st.integers(0, 250), b=st.integers(0, 250), step=st.integers(1, 9))
 def test_parse_frames_ranges_stay_inside_the_run(n, a, b, step):
     spec = f"{a}..{b}:{step}"
-    if max(a, b) >= n or a > b:
+    if a >= n or a > b:
         with pytest.raises(InputError):
             parse_frames(spec, n)
     else:
-        assert parse_frames(spec, n) == list(range(a, b + 1, step))
+        assert parse_frames(spec, n) == list(range(n))[a:b + 1:step]
 
 
 def test_select_frames_every(block3d):

@@ -297,8 +297,10 @@ def test_a_missing_file(tmp_path):
 
 @pytest.mark.parametrize("out", ["m.mp4", "pngs/"])
 def test_frames_outside_the_run(runs, tmp_path, out):
-    result = invoke(runs["block3d"], "--frames", "0..40", "--out", f"{tmp_path}/{out}")
+    result = invoke(runs["block3d"], "--frames", "40", "--out", f"{tmp_path}/{out}")
     assert_clean_failure(result, "frame 40 is outside the run: it has 3 frames (0..2)")
+    result = invoke(runs["block3d"], "--frames", "5..40", "--out", f"{tmp_path}/{out}")
+    assert_clean_failure(result, "frame range '5..40' selects no frame: the run has 3 frames")
     assert os.listdir(tmp_path) == []
 
 
