@@ -71,16 +71,23 @@ def summary_text(sim, s: dict, out) -> str:
     return "\n".join(lines)
 
 
+PROGRESS_EVERY = 5.0  # s of wall time between progress lines when stderr is not a terminal
+
+
 class Progress:
-    """A progress bar on scene time: steps, particles, steps/s, time left."""
+    """Progress on scene time: steps, particles, steps/s, time left. On a terminal a tqdm
+    bar; elsewhere (a log file, a pipe, CI) one plain line every PROGRESS_EVERY seconds,
+    since a bar's five carriage-return updates a second fill a log (about 2 MB an hour)."""
 
     def __init__(self, sim, quiet: bool):
         self.sim, self.quiet = sim, quiet
         self.bar = None
+        self.lines = not quiet and not _isatty(sys.stderr)
         self.t0 = time.perf_counter()
         self.s0 = sim.steps
-        self.last = 0.0
-        if not quiet:
+        self.time0 = sim.time
+        self.last = 0.0 if not self.lines else self.t0
+        if not quiet and not self.lines:
             from tqdm import tqdm
 
             self.bar = tqdm(total=round(sim.scene["time.duration"], 6), unit="s", file=sys.stderr,
@@ -88,13 +95,21 @@ class Progress:
                             initial=round(sim.time, 6), dynamic_ncols=True)
 
     def __call__(self, sim) -> None:
-        if self.bar is None:
+        if self.quiet:
             return
         now = time.perf_counter()
-        if now - self.last < 0.2:
+        if now - self.last < (PROGRESS_EVERY if self.lines else 0.2):
             return
         self.last = now
         sps = (sim.steps - self.s0) / max(now - self.t0, 1e-9)
+        if self.lines:
+            total = sim.scene["time.duration"]
+            rate = (sim.time - self.time0) / max(now - self.t0, 1e-9)  # scene s per wall s
+            left = (total - sim.time) / rate if rate > 0 else float("inf")
+            click.echo(f"progress   t = {sim.time:.4g} of {total:.4g} s "
+                       f"({100 * min(sim.time / total, 1):.0f}%), step {sim.steps}, "
+                       f"{sim.n:,} particles, {sps:.0f} steps/s, about {left:.0f} s left", err=True)
+            return
         self.bar.n = round(min(sim.time, self.bar.total), 6)
         self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s", refresh=False)
         self.bar.refresh()
@@ -103,6 +118,14 @@ class Progress:
         if self.bar is not None:
             self.bar.n = round(min(self.sim.time, self.bar.total), 6)
             self.bar.close()
+            self.bar = None
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
 
 
 class StopRequest:
@@ -143,9 +166,26 @@ class LazyGroup(click.Group):
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.io.export", "export_command"),
             "bench": ("sphsim.bench.speed", "bench_command")}
+    # their lines in `sphsim --help`, so that listing them imports none of them (the bench
+    # module imports numba: `sphsim --help` took 1.3 s)
+    SHORT = {"render": "Render a run to a movie, PNG frames, or a still image.",
+             "export": "Export a run to VTK files (one per frame) and a ParaView .pvd.",
+             "bench": "Time the solver against particle count; --accuracy for the trade."}
+    # what each needs beyond the core install (pyproject's extras)
+    EXTRAS = {"render": "render", "export": "render"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
+
+    def format_commands(self, ctx, formatter):
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(map(len, names))
+        rows = [(name, self.SHORT[name] if name in self.LAZY else
+                 super(LazyGroup, self).get_command(ctx, name).get_short_help_str(limit))
+                for name in names]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
 
     def get_command(self, ctx, name):
         if name in self.LAZY:
@@ -155,7 +195,9 @@ class LazyGroup(click.Group):
             try:
                 return getattr(importlib.import_module(mod), attr)
             except ImportError as e:
-                raise click.ClickException(f"`sphsim {name}` is unavailable: {e}") from None
+                raise click.ClickException(
+                    f"`sphsim {name}` needs {getattr(e, 'name', None) or e}, which is not "
+                    f"installed: pip install 'sphsim[{self.EXTRAS.get(name, 'render,plot')}]'") from None
         return super().get_command(ctx, name)
 
 
@@ -164,13 +206,8 @@ class LazyGroup(click.Group):
 def cli():
     """sphsim: fast, honest SPH fluid simulation.
 
-    \b
-    sphsim run [SCENE.toml]      simulate a scene (default: the built-in dam break) to HDF5
-    sphsim render OUT.h5         make a movie or pictures of a run
-    sphsim export OUT.h5         write VTK files for ParaView or Blender
-    sphsim bench                 time the solver against particle count; --accuracy for the trade
-    sphsim params                list every scene parameter with unit, default and range
-    sphsim check SCENE.toml      validate a scene and print its summary without running
+    Start with `sphsim run` (the built-in dam break), then `sphsim render dambreak.h5`.
+    Every command has --help.
     """
 
 

@@ -60,12 +60,47 @@ def shown(text) -> str:
     return text if text.isprintable() else repr(text)
 
 
+def require(module: str, extra: str, what: str) -> None:
+    """An InputError naming the pip extra to install when an optional module is missing
+    (pyproject's optional-dependencies: render, plot)."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        from .errors import InputError
+
+        raise InputError(f"{what} needs {module}, which is not installed: "
+                         f"pip install 'sphsim[{extra}]'")
+
+
 def note(message: str) -> None:
     click.echo(f"sphsim: note: {message}", err=True)
 
 
+LINE_EVERY = 5.0  # s between progress lines when stderr is not a terminal
+
+
 def progress_bar(items, enabled: bool, desc: str, unit: str = "frame"):
-    """A progress bar over items on stderr (tqdm), gone when done."""
+    """A progress bar over items on stderr (tqdm), gone when done; when stderr is not a
+    terminal (a log, a pipe), a plain line every LINE_EVERY seconds instead of a bar's
+    carriage-return updates."""
+    try:
+        tty = sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    if enabled and not tty:
+        return _lines(list(items), desc, unit)
     from tqdm import tqdm
 
     return tqdm(items, desc=desc, unit=unit, disable=not enabled, file=sys.stderr, leave=False)
+
+
+def _lines(items, desc: str, unit: str):
+    import time
+
+    last = time.perf_counter()
+    for i, item in enumerate(items):
+        now = time.perf_counter()
+        if now - last >= LINE_EVERY:
+            last = now
+            click.echo(f"{desc}: {i} of {len(items)} {unit}s", err=True)
+        yield item

@@ -4,6 +4,7 @@ Ctrl-C, SIGTERM or SIGKILL (readable file, exit 130, --resume bit for bit)."""
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -305,3 +306,32 @@ def test_a_killed_run_leaves_a_readable_file_that_resumes_bit_for_bit(long_run, 
     ok(cli("run", str(scene), "--resume", str(out), "-q"))
     assert status_of(out)["state"] == "complete"
     assert_same_frames(read_frames(out), ref)
+
+
+def test_top_level_help_lists_each_command_once_and_imports_no_solver():
+    out = subprocess.run(sphsim_command() + ["--help"], capture_output=True, text=True, timeout=120,
+                         env={**__import__("os").environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert out.returncode == 0, out.stderr
+    for command in COMMANDS:
+        assert len(re.findall(rf"^  {command} ", out.stdout, re.M)) == 1, command
+    imported = {line.split("|")[-1].strip() for line in out.stderr.splitlines() if "|" in line}
+    assert "click" in imported  # (the import list was read)
+    assert not {"numba", "numpy", "h5py", "pyvista", "matplotlib"} & imported
+
+
+@pytest.mark.parametrize("command, module, extra", [("render", "pyvista", "render"),
+                                                     ("export", "pyvista", "render"),
+                                                     ("bench", "matplotlib", "plot")])
+def test_a_command_whose_extra_is_missing_says_what_to_install(command, module, extra, in_tmp,
+                                                               cli, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module
+                        else real(name, *a))
+    (in_tmp / "x.h5").write_bytes(b"")
+    args = ["--plot", "p.png", "--particles", "500"] if command == "bench" else ["x.h5"]
+    res = cli(command, *args)
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"sphsim: error: {'--plot' if command == 'bench' else 'sphsim ' + command} "
+                                  f"needs {module}, which is not installed: pip install 'sphsim[{extra}]'")

@@ -1253,6 +1253,13 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
 
     for p, what in ((csv_path, "--csv"), (json_path, "--json"), (plot_path, "--plot")):
         _check_out(p, what)
+    if plot_path:
+        from ..console import require
+
+        try:
+            require("matplotlib", "plot", "--plot")  # (before the sweep, not after its minutes)
+        except SphsimError as e:
+            fail(e)
     if csv_path == "-" and json_path == "-":
         raise click.BadParameter("only one of --csv and --json can go to stdout", param_hint="--csv")
     to_err = "-" in (csv_path, json_path)

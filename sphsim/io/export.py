@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from .reader import Run, open_run
-from ..console import friendly, note, progress_bar
+from ..console import friendly, note, progress_bar, require
 from .files import check_folder, check_target, kind_of, write_atomically
 
 FORMATS = ("vtu", "vtp")
@@ -78,6 +78,7 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False,
     """
     if fmt not in FORMATS:
         raise InputError(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
+    require("pyvista", "render", "sphsim export")
     with open_run(path) as run:
         selected = run.select_frames(frames, every)
         if not selected:

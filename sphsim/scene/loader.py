@@ -128,6 +128,9 @@ def load_scene(path: str | Path | None = None, overrides: list[str] | None = Non
 
 
 def parse_scene(text: str, source: str = "<scene>", overrides: list[str] | None = None) -> Scene:
+    """A Scene from TOML text: validated against the parameter table (params.py), every
+    default resolved, `table.key=value` overrides applied on top (as `--set` does). source
+    names the text in messages. Raises SceneError (one line: where and how to fix)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -149,6 +152,49 @@ def parse_scene(text: str, source: str = "<scene>", overrides: list[str] | None 
         raise SceneError(f"{e} (with --set {' --set '.join(map(_shown, overrides))})") from None
     scene.overrides = overrides
     return scene
+
+
+def scene_from_dict(tables: dict, overrides: list[str] | None = None,
+                    source: str = "<dict>") -> Scene:
+    """A Scene from a dict of tables, as the TOML would read: {"scene": {"dim": 2},
+    "domain": {"hi": [1.0, 0.6]}, ..., "block": [{"lo": [...], "hi": [...]}]} (a list of
+    dicts is a repeated table). The dict is written as TOML text first, so the output file's
+    /scene holds a text that loads to the same scene."""
+    return parse_scene(toml_text(tables), source, overrides)
+
+
+def toml_text(tables: dict) -> str:
+    """TOML text of {table: {key: value}} (a list of dicts: an array of tables [[table]])."""
+    import json
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)  # (a JSON string is a TOML basic string)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, float):
+            return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+        if isinstance(v, int):
+            return str(v)
+        if hasattr(v, "tolist"):  # numpy scalars and arrays
+            return value(v.tolist())
+        raise SceneError(f"{v!r} ({type(v).__name__}) cannot be a scene value: use numbers, "
+                         "strings, booleans and lists of them")
+
+    if not isinstance(tables, dict):
+        raise SceneError(f"a scene is a dict of tables, not {type(tables).__name__}")
+    out = []
+    for name, body in tables.items():
+        items = body if isinstance(body, list) else [body]
+        for item in items:
+            if not isinstance(item, dict):
+                raise SceneError(f"[{name}]: expected a table (a dict), got {type(item).__name__}")
+            out.append(f"[[{name}]]" if isinstance(body, list) else f"[{name}]")
+            out += [f"{json.dumps(str(k))} = {value(v)}" for k, v in item.items()]
+            out.append("")
+    return "\n".join(out)
 
 
 # ---------------------------------------------------------------------------

@@ -83,6 +83,12 @@ ENERGY_EVERY = 10  # steps between checks of the energy watch
 
 
 class Simulation:
+    """The particles of a scene and its compiled step (SI units). advance() takes one step
+    and returns its dt (s); run(writer) steps to time.duration writing frames; time (s),
+    steps, frames and n (particles now) say where it is. field(name) is a live view of the
+    solver's arrays: the solver re-sorts its particles by grid cell, so copy what you keep
+    and use field("id") to tell particles apart."""
+
     def __init__(self, scene: Scene, phased: bool = False):
         self.scene = sc = scene
         self.dim = sc.dim
@@ -127,6 +133,9 @@ class Simulation:
         return self.stepper.n
 
     def field(self, name: str) -> np.ndarray:
+        """A live view of one field of the n particles now, in the solver's row order:
+        position (n, dim) m, velocity (n, dim) m/s, density (n,) kg/m^dim, pressure (n,) Pa,
+        id (n,). The next step changes it (and may re-sort the rows)."""
         s, n = self.stepper, self.stepper.n
         return {"position": lambda: s.pos[:, :n].T, "velocity": lambda: s.vel[:, :n].T,
                 "density": lambda: s.rho[:n], "pressure": lambda: s.prs[:n],

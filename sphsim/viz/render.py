@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..console import friendly, note, progress_bar
+from ..console import friendly, note, progress_bar, require
 from ..errors import InputError, SphsimError
 from ..io.files import check_folder, check_target, write_atomically
 from ..io.reader import Run, open_run
@@ -722,6 +722,8 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
     progress: progress bar and notes on stderr
     overwrite: replace an existing output file (else it is refused)
     """
+    for module in ("pyvista", "imageio", "imageio_ffmpeg", "matplotlib"):
+        require(module, "render", "sphsim render")
     if isinstance(size, str):
         size = parse_size(size)
     if isinstance(clim, str):
