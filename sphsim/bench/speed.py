@@ -827,7 +827,29 @@ def _plt():
     return plt
 
 
+def _log_labels(axis) -> None:
+    """Labels at 1, 2 and 5 x 10^k on a log axis (matplotlib's default labels only the
+    powers of ten, often one or two across a panel)."""
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False,
+                                                     minor_thresholds=(np.inf, np.inf)))
+    axis.set_minor_locator(LogLocator(base=10, subs=np.arange(2, 10) * 1.0))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
+    plt = _plt()
+    fig = speed_figure(rows, fit, title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def speed_figure(rows: list[dict], fit: dict, title: str):
+    """The speed plot: steps/s against N with the fit, and the separately timed phases of
+    the paper stacked, with the production step's own ms/step over them (the phased run
+    times each phase apart, with its own overheads, so the stack is not the real step)."""
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.8))
     by_t: dict = {}
@@ -844,11 +866,14 @@ def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
         if math.isfinite(p) and len(ns) > 1:
             c = np.exp(np.mean(np.log(sps) + p * np.log(ns)))
             xs = np.geomspace(ns.min(), ns.max(), 50)
+            # the axis is steps/s, so the line is N^-p (ms/step ~ N^p)
             a1.plot(xs, c * xs ** -p, "--", lw=1, color="gray")
-            a1.text(xs[25], c * xs[25] ** -p * 1.15, f"ms/step ~ N^{p:.2f}", fontsize=8,
-                    color="gray")
+            a1.text(xs[25], c * xs[25] ** -p * 1.15, f"steps/s ~ N^-{p:.2f} (ms/step ~ N^{p:.2f})",
+                    fontsize=8, color="gray")
     a1.set_xscale("log")
     a1.set_yscale("log")
+    _log_labels(a1.xaxis)
+    _log_labels(a1.yaxis)
     a1.set_xlabel("particles N")
     a1.set_ylabel("steps / s (the paper's frame rate)")
     a1.set_title("production step (median; bars: min..max over repeats)", fontsize=9)
@@ -859,21 +884,23 @@ def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
         rs = [r for r in by_t[t0] if math.isfinite(r.get("density_ms", math.nan))]
         if rs:
             ns = np.array([r["particles"] for r in rs], float)
-            names = list(PHASES) + ["output"]
+            names = list(PHASES)  # (the writer's time is not part of a step)
             ys = np.nan_to_num(np.array([[r[f"{k}_ms"] for r in rs] for k in names]))
-            a2.stackplot(ns, ys, labels=names, alpha=0.85)
+            a2.stackplot(ns, ys, labels=[f"{k} (timed apart)" for k in names], alpha=0.85)
+            a2.plot(ns, [r["ms_per_step"] for r in rs], "k-o", ms=3, lw=1.5,
+                    label="production step (fused passes)")
             if ns.max() / ns.min() > 20:
                 a2.set_xscale("log")
+                _log_labels(a2.xaxis)
             a2.set_xlabel("particles N")
             a2.set_ylabel("ms / step")
-            a2.set_title(f"the paper's phases, stacked ({t0} thread{'s' if t0 != 1 else ''})",
-                         fontsize=9)
+            a2.set_title(f"the paper's phases timed apart, stacked, and the real step "
+                         f"({t0} thread{'s' if t0 != 1 else ''})", fontsize=9)
             a2.legend(fontsize=7, loc="upper left")
             a2.grid(True, alpha=0.3)
     fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 # ---------------------------------------------------------------------------
@@ -1079,7 +1106,15 @@ def defaults_verdict(rows: list[dict], problems) -> str:
 
 def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
     plt = _plt()
-    from matplotlib.ticker import NullFormatter
+    fig = accuracy_figure(rows, problems, title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def accuracy_figure(rows: list[dict], problems, title: str):
+    """Error against wall time per problem and overall, the Pareto front as a staircase
+    (to the right edge, so a front of one point shows too)."""
+    plt = _plt()
 
     panels = [("overall", "wall_s", "score", "score (error / defaults' error)")] + [
         (p, f"{p}.wall_s", f"{p}.error", " + ".join(PRIMARY[p]) + (" (mean)" if len(PRIMARY[p]) > 1 else ""))
@@ -1105,11 +1140,14 @@ def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
         front = [i for i, r in enumerate(rows) if r[flag] and fin[i]]
         front.sort(key=lambda i: xs[i])
         if front:
-            ax.step(xs[front], ys[front], where="post", color="red", lw=1, label="Pareto front")
+            fx = list(xs[front]) + [max(xs[fin].max() * 1.5, xs[front][-1] * 1.5)]
+            fy = list(ys[front]) + [ys[front][-1]]
+            ax.step(fx, fy, where="post", color="red", lw=1, label="Pareto front", zorder=2)
         ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())
+        _log_labels(ax.xaxis)
         if fin.any() and ys[fin].max() / max(ys[fin].min(), 1e-300) > 10:
             ax.set_yscale("log")
+            _log_labels(ax.yaxis)
         ax.set_xlabel("wall time [s] (compilation excluded)")
         ax.set_ylabel(ylab)
         ax.set_title(tag, fontsize=9)
@@ -1121,8 +1159,7 @@ def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
     axes[0].legend(handles=handles, fontsize=6, loc="best")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 # ---------------------------------------------------------------------------

@@ -481,9 +481,18 @@ class FrameRenderer:
             self._add_surface_actor()
         else:
             self._add_particle_actor(clim)
-        self.clock = self.plotter.add_text("t", position=(0.02, 0.93), viewport=True,
-                                           font_size=13, color="black")
+        # the time label scales with the window and sits a margin below its top edge, by
+        # its measured height (at a fixed 13 pt and 93 % up, 480x270 cut it off)
+        w, h = size
+        self.clock = self.plotter.add_text(f"t = {0:.{_time_decimals(run.times)}f} s",
+                                           position=(0.02, 0.5), viewport=True,
+                                           font_size=int(np.clip(round(13 * h / 720), 8, 40)),
+                                           color="black")
         _use_font(self.clock.GetTextProperty())
+        box = [0.0] * 4
+        self.clock.GetBoundingBox(self.plotter.renderer, box)
+        margin = max(3.0, 0.02 * h)
+        self.clock.SetPosition(max(3.0, 0.02 * w) / w, 1.0 - (box[3] - box[2] + margin) / h)
         self.time_decimals = _time_decimals(run.times)
         self._place_camera(camera)
 

@@ -357,3 +357,24 @@ def test_colour_by_a_field_that_was_not_written(tmp_path):
     path = _synth.block_2d(tmp_path / "p.h5", fields=("position",))
     assert_clean_failure(invoke(path, "--out", tmp_path / "m.mp4"), "no velocity field")
     assert sorted(os.listdir(tmp_path)) == ["p.h5"]
+
+
+@pytest.mark.parametrize("size", [(480, 270), (320, 180), (1280, 720), (1920, 1080)])
+def test_the_time_label_fits_in_the_picture(runs, size):
+    from sphsim.io.reader import open_run
+    from sphsim.viz.render import FrameRenderer
+
+    with open_run(runs["block3d"]) as run:
+        r = FrameRenderer(run, size=size)
+        try:
+            r.draw(1)
+            box = [0.0] * 4
+            r.clock.GetBoundingBox(r.plotter.renderer, box)
+            x, y = r.clock.GetPosition()
+            w, h = size
+            assert x * w >= 0 and x * w + box[1] <= w
+            assert y * h >= 0 and y * h + box[3] <= h - 2  # inside, with a margin at the top
+            assert box[3] - box[2] >= 8  # still readable
+            assert r.clock.GetInput().startswith("t = 0.05")
+        finally:
+            r.close()
