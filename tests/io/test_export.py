@@ -102,3 +102,33 @@ def test_bad_input(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["b.h5", "notes.h5", "other.h5"]
     with pytest.raises(InputError, match="--format"):
         export(run, fmt="obj")
+
+
+@pytest.mark.parametrize("fmt", ["ply", "obj", "vtp"])
+def test_a_surface_per_frame(tmp_path, fmt):
+    path = _synth.emitter_run(tmp_path / "e.h5")  # 3D, frame 0 empty, then a growing block
+    result = invoke(path, "--surface", "--format", fmt, "-q")
+    assert result.exit_code == 0, result.output
+    folder = tmp_path / "e_surface"
+    with open_run(path) as run:
+        for k in range(1, run.n_frames):
+            mesh = pv.read(folder / f"e_{k:05d}.{fmt}")
+            pos = run.frame(k)["position"]
+            assert mesh.n_cells > 0
+            # a closed surface around the particles: its box is theirs, padded by about a
+            # particle radius at most a few spacings
+            lo, hi = np.array(mesh.bounds).reshape(3, 2).T
+            assert np.all(lo <= pos.min(0) + 0.05) and np.all(hi >= pos.max(0) - 0.05)
+            assert np.all(lo >= pos.min(0) - 0.1) and np.all(hi <= pos.max(0) + 0.1)
+        last = pv.read(folder / f"e_{run.n_frames - 1:05d}.{fmt}")
+        if fmt != "obj":  # (the volume of the last block: 0.5^3 m^3 of particles)
+            assert last.volume == pytest.approx(0.125, rel=0.1)
+    names = sorted(os.listdir(folder))
+    assert ("e_00000." + fmt in names) == (fmt == "vtp")  # no empty PLY/OBJ for frame 0
+    assert ("e.pvd" in names) == (fmt == "vtp")
+
+
+def test_surface_formats_are_checked(tmp_path):
+    path = _synth.block_2d(tmp_path / "b.h5")
+    assert_clean_failure(invoke(path, "--format", "ply"), "with --surface for a surface mesh")
+    assert_clean_failure(invoke(path, "--surface", "--format", "vtu"), "a surface is written as ply")
