@@ -311,10 +311,13 @@ def check(scene, overrides):
     from .scene.loader import load_scene
     from .solver.simulation import Simulation
 
+    from .io.files import scene_output_path
+
     sc = load_scene(scene, list(overrides))
+    out = scene_output_path(sc)  # (the rule `run` applies: a scene writes inside the folder)
     sim = Simulation(sc)
     compiling_note(sim)
-    click.echo(summary_text(sim, sim.summary(), sc["output.path"]))
+    click.echo(summary_text(sim, sim.summary(), out))
     click.echo("ok: the scene is valid")
 
 

@@ -335,3 +335,36 @@ def test_a_command_whose_extra_is_missing_says_what_to_install(command, module, 
     assert res.exit_code == 2, res.output
     assert res.stderr.strip() == (f"sphsim: error: {'--plot' if command == 'bench' else 'sphsim ' + command} "
                                   f"needs {module}, which is not installed: pip install 'sphsim[{extra}]'")
+
+
+@pytest.mark.slow
+def test_a_second_overwrite_run_is_refused_while_the_first_runs(long_run, tmp_path, cli):
+    # two `--overwrite` runs on one file: the first run's result was lost and the sidecar
+    # described the other; now the second is refused while the first holds the file
+    scene, ref = long_run
+    out = tmp_path / "o.h5"
+    out.write_bytes(b"an older result")
+    proc = subprocess.Popen(sphsim_command() + ["run", str(scene), "--out", str(out), "--threads", "1",
+                                                "-q", "--overwrite"], stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while True:
+            assert proc.poll() is None, proc.stderr.read()
+            try:
+                if len(read_frames(out)) >= 2:
+                    break
+            except (OSError, KeyError, ValueError, RuntimeError):
+                pass
+            assert time.monotonic() - t0 < 300
+            time.sleep(0.01)
+        res = cli("run", str(scene), "--out", str(out), "-q", "--overwrite")
+        assert res.exit_code == 2, res.output
+        assert f"output {out} is being written by another sphsim run (process {proc.pid})" in res.stderr
+        assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert status_of(out)["state"] == "complete"
+    assert_same_frames(read_frames(out), ref)
+    assert out.with_suffix(".xmf").read_text().count('<Grid Name="frame"') == len(ref)

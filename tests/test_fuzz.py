@@ -484,6 +484,10 @@ def test_a_write_failure_on_a_tiny_tmpfs(scene_file, in_tmp):
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.returncode == 4, (r.returncode, r.stderr)
         assert len(read_frames(out)) >= 1  # what was written stays readable
+        from conftest import status_of
+
+        assert status_of(out)["state"] == "error"  # not left "running"
+        # (the sidecar is rewritten only where there is room: test_ownership checks it)
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 

@@ -370,6 +370,13 @@ class Writer:
                                 failed_frame=self._failed_frame())
         except (OSError, ValueError, RuntimeError):
             self.close_failed = True
+        try:  # the frames the file holds (a write that failed midway may have added one)
+            fr = self.f["frames"]
+            k = min(fr[name].shape[0] for name in ("time", "offset", "count"))
+            if k > len(self._table[0]):
+                self._table = [fr[name][:k].tolist() for name in ("time", "offset", "count")]
+        except (OSError, ValueError, RuntimeError, KeyError):
+            pass
         self.write_sidecar()  # before the file closes: the lock still holds it
         try:
             self.f.close()

@@ -134,6 +134,7 @@ def test_a_scene_writes_only_inside_the_working_folder(path, why, in_tmp, cli, t
     t["output"]["path"] = path
     write_scene("s.toml", t)
     refused(cli("run", "s.toml", "-q", "--max-steps", "1"), f"[output] path {path!r} {why}")
+    refused(cli("check", "s.toml"), f"[output] path {path!r} {why}")
     assert list(elsewhere.iterdir()) == [] and not (in_tmp.parent / "x.h5").exists()
     # the same path on the command line is the user's own choice
     res = cli("run", "s.toml", "-q", "--max-steps", "1", "--out", elsewhere / "x.h5")
