@@ -217,7 +217,9 @@ def cli():
 @click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
               help="Override a scene parameter, e.g. --set fluid.spacing=0.1 (repeatable).")
 @click.option("--threads", type=int, help="Numba threads (default: all cores).")
-@click.option("--resume", "resume", type=click.Path(), help="Continue the run in this HDF5 file.")
+@click.option("--resume", "resume", type=click.Path(),
+              help="Continue the run in this HDF5 file (it holds its scene and --set options, so "
+                   "SCENE may be left out; only time.duration may change).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.option("--max-steps", type=int, help="Stop after this many steps (a test run).")
 @click.option("--quiet", "-q", is_flag=True, help="No summary or progress bar (errors still print).")

@@ -196,7 +196,6 @@ class Writer:
         """A new run file at path (files.check_target's rule; --overwrite replaces a
         regular file no run is writing). It is written as a hidden temporary file, locked,
         and given its name once it is a valid sphsim file."""
-        sc = sim.scene
         p = check_output_path(path, overwrite)
         tmp = p.with_name(f".{p.name}.{os.getpid()}.partial")
         try:

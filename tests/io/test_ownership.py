@@ -5,7 +5,6 @@ files (repair, truncation) and resume's check of the scene."""
 
 from __future__ import annotations
 
-import json
 import os
 import stat
 import subprocess
