@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import sys
 import time
+from pathlib import Path
 
 import click
 
 from .version import __version__
-from .console import HELP, fail, friendly
+from .console import HELP, fail, friendly, shown
 from .errors import InputError, OutputError, UnstableError
 
 
@@ -48,7 +50,8 @@ def summary_text(sim, s: dict, out) -> str:
     r = s["density_ratio"]
     dt_word = "adaptive (CFL)" if s["adaptive"] else "fixed"
     lines = [
-        f"scene      {sc.source}  ({sc['scene.name'] or 'unnamed'}, {sim.dim}D, {sc['scene.precision']})",
+        f"scene      {shown(sc.source)}  ({shown(sc['scene.name']) or 'unnamed'}, {sim.dim}D, "
+        f"{sc['scene.precision']})",
         f"particles  {s['particles']:,} now, up to {s['capacity']:,}; mass {sc['fluid.mass']:.4g} kg, "
         f"spacing {sc['fluid.spacing']:.4g} m, h {sc['fluid.h']:.4g} m (h/spacing {sc['fluid.h_ratio']:.3g})",
         f"neighbours {s['mean_neighbours']:.1f} per particle (max {s['max_neighbours']}); "
@@ -58,7 +61,7 @@ def summary_text(sim, s: dict, out) -> str:
         f"sound      c = {sim.c:.4g} m/s ({sc['eos.model']} EOS)",
         f"dt limits  sound {s['dt_sound']:.3g} s, force {s['dt_force']:.3g} s, viscosity "
         f"{s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, {dt_word}",
-        f"output     {out}: {s['frames']} frames every {sc['output.interval']:g} s, about "
+        f"output     {shown(Path(out).absolute())}: {s['frames']} frames every {sc['output.interval']:g} s, about "
         f"{human_bytes(s['output_bytes'])} before compression; solver memory "
         f"{human_bytes(s['memory_bytes'])}",
     ]
@@ -68,16 +71,23 @@ def summary_text(sim, s: dict, out) -> str:
     return "\n".join(lines)
 
 
+PROGRESS_EVERY = 5.0  # s of wall time between progress lines when stderr is not a terminal
+
+
 class Progress:
-    """A progress bar on scene time: steps, particles, steps/s, time left."""
+    """Progress on scene time: steps, particles, steps/s, time left. On a terminal a tqdm
+    bar; elsewhere (a log file, a pipe, CI) one plain line every PROGRESS_EVERY seconds,
+    since a bar's five carriage-return updates a second fill a log (about 2 MB an hour)."""
 
     def __init__(self, sim, quiet: bool):
         self.sim, self.quiet = sim, quiet
         self.bar = None
+        self.lines = not quiet and not _isatty(sys.stderr)
         self.t0 = time.perf_counter()
         self.s0 = sim.steps
-        self.last = 0.0
-        if not quiet:
+        self.time0 = sim.time
+        self.last = 0.0 if not self.lines else self.t0
+        if not quiet and not self.lines:
             from tqdm import tqdm
 
             self.bar = tqdm(total=round(sim.scene["time.duration"], 6), unit="s", file=sys.stderr,
@@ -85,13 +95,21 @@ class Progress:
                             initial=round(sim.time, 6), dynamic_ncols=True)
 
     def __call__(self, sim) -> None:
-        if self.bar is None:
+        if self.quiet:
             return
         now = time.perf_counter()
-        if now - self.last < 0.2:
+        if now - self.last < (PROGRESS_EVERY if self.lines else 0.2):
             return
         self.last = now
         sps = (sim.steps - self.s0) / max(now - self.t0, 1e-9)
+        if self.lines:
+            total = sim.scene["time.duration"]
+            rate = (sim.time - self.time0) / max(now - self.t0, 1e-9)  # scene s per wall s
+            left = (total - sim.time) / rate if rate > 0 else float("inf")
+            click.echo(f"progress   t = {sim.time:.4g} of {total:.4g} s "
+                       f"({100 * min(sim.time / total, 1):.0f}%), step {sim.steps}, "
+                       f"{sim.n:,} particles, {sps:.0f} steps/s, about {left:.0f} s left", err=True)
+            return
         self.bar.n = round(min(sim.time, self.bar.total), 6)
         self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s", refresh=False)
         self.bar.refresh()
@@ -100,6 +118,14 @@ class Progress:
         if self.bar is not None:
             self.bar.n = round(min(self.sim.time, self.bar.total), 6)
             self.bar.close()
+            self.bar = None
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
 
 
 class StopRequest:
@@ -140,9 +166,26 @@ class LazyGroup(click.Group):
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.io.export", "export_command"),
             "bench": ("sphsim.bench.speed", "bench_command")}
+    # their lines in `sphsim --help`, so that listing them imports none of them (the bench
+    # module imports numba: `sphsim --help` took 1.3 s)
+    SHORT = {"render": "Render a run to a movie, PNG frames, or a still image.",
+             "export": "Export a run to VTK files (one per frame) and a ParaView .pvd.",
+             "bench": "Time the solver against particle count; --accuracy for the trade."}
+    # what each needs beyond the core install (pyproject's extras)
+    EXTRAS = {"render": "render", "export": "render"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
+
+    def format_commands(self, ctx, formatter):
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(map(len, names))
+        rows = [(name, self.SHORT[name] if name in self.LAZY else
+                 super(LazyGroup, self).get_command(ctx, name).get_short_help_str(limit))
+                for name in names]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
 
     def get_command(self, ctx, name):
         if name in self.LAZY:
@@ -152,7 +195,9 @@ class LazyGroup(click.Group):
             try:
                 return getattr(importlib.import_module(mod), attr)
             except ImportError as e:
-                raise click.ClickException(f"`sphsim {name}` is unavailable: {e}") from None
+                raise click.ClickException(
+                    f"`sphsim {name}` needs {getattr(e, 'name', None) or e}, which is not "
+                    f"installed: pip install 'sphsim[{self.EXTRAS.get(name, 'render,plot')}]'") from None
         return super().get_command(ctx, name)
 
 
@@ -161,13 +206,8 @@ class LazyGroup(click.Group):
 def cli():
     """sphsim: fast, honest SPH fluid simulation.
 
-    \b
-    sphsim run [SCENE.toml]      simulate a scene (default: the built-in dam break) to HDF5
-    sphsim render OUT.h5         make a movie or pictures of a run
-    sphsim export OUT.h5         write VTK files for ParaView or Blender
-    sphsim bench                 time the solver against particle count; --accuracy for the trade
-    sphsim params                list every scene parameter with unit, default and range
-    sphsim check SCENE.toml      validate a scene and print its summary without running
+    Start with `sphsim run` (the built-in dam break), then `sphsim render dambreak.h5`.
+    Every command has --help.
     """
 
 
@@ -177,7 +217,9 @@ def cli():
 @click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
               help="Override a scene parameter, e.g. --set fluid.spacing=0.1 (repeatable).")
 @click.option("--threads", type=int, help="Numba threads (default: all cores).")
-@click.option("--resume", "resume", type=click.Path(), help="Continue the run in this HDF5 file.")
+@click.option("--resume", "resume", type=click.Path(),
+              help="Continue the run in this HDF5 file (it holds its scene and --set options, so "
+                   "SCENE may be left out; only time.duration may change).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.option("--max-steps", type=int, help="Stop after this many steps (a test run).")
 @click.option("--quiet", "-q", is_flag=True, help="No summary or progress bar (errors still print).")
@@ -188,17 +230,21 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     Exit status: 0 done, 2 bad input, 3 unstable (the output keeps every frame
     and the failing state), 4 output error, 130 interrupted (resume with --resume).
     """
-    from .io.resume import resume as resume_run
+    from .io.files import scene_output_path
+    from .io.resume import resume as resume_run, scene_of_run
     from .io.writer import Writer, check_output_path
     from .scene.loader import load_scene
     from .solver.simulation import Simulation
 
-    sc = load_scene(scene, list(overrides))
     if resume and out and out != resume:
         raise InputError("--resume and --out name different files; --resume continues the file it names")
+    if resume and scene is None:
+        sc = scene_of_run(resume, list(overrides))  # the file holds its scene and --set options
+    else:
+        sc = load_scene(scene, list(overrides))
     if max_steps is not None and max_steps < 0:
         raise InputError("--max-steps must be 0 or more")
-    path = resume or out or sc["output.path"]
+    path = resume or out or scene_output_path(sc)
     if not resume:
         check_output_path(path, overwrite)
     set_threads(threads)
@@ -228,12 +274,14 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
         prog.close()
         writer.close("interrupted", f"interrupted at step {sim.steps}", sim)
         click.echo(f"sphsim: interrupted at t = {sim.time:.6g} s (step {sim.steps}); {path} keeps "
-                   f"{sim.frames} frames; continue with: sphsim run {scene or ''} --resume {path}",
-                   err=True)
+                   f"{sim.frames} frames; continue with: sphsim run --resume {shlex.quote(str(path))} "
+                   "(the file holds the scene and its --set options)", err=True)
         sys.exit(130)
     except OutputError as e:
         prog.close()
-        writer.close()
+        # best effort on a full disk: the status says what happened, the sidecar lists the
+        # frames written
+        writer.close("error", str(e), sim)
         # HDF5 could not close the file (the disk is full): what was flushed stays
         fail(e, hard=writer.close_failed)
     prog.close()
@@ -265,11 +313,27 @@ def check(scene, overrides):
     from .scene.loader import load_scene
     from .solver.simulation import Simulation
 
+    from .io.files import scene_output_path
+
     sc = load_scene(scene, list(overrides))
+    out = scene_output_path(sc)  # (the rule `run` applies: a scene writes inside the folder)
     sim = Simulation(sc)
     compiling_note(sim)
-    click.echo(summary_text(sim, sim.summary(), sc["output.path"]))
+    click.echo(summary_text(sim, sim.summary(), out))
     click.echo("ok: the scene is valid")
+
+
+@cli.command()
+@click.argument("path", type=click.Path())
+@friendly
+def repair(path):
+    """Make the file of a killed run (kill -9, a crash, a power cut) readable by every HDF5
+    tool: h5py, h5dump, ParaView. Clears the marks its writer left open (as `h5clear -s`
+    does) and sets its status to "interrupted"; the frames are not touched. `--resume`
+    continues such a file as it is."""
+    from .io.resume import repair as repair_run
+
+    click.echo(f"sphsim: {path}: {repair_run(path)}", err=True)
 
 
 @cli.command()

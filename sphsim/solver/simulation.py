@@ -42,13 +42,10 @@ def check_size(sc: Scene) -> int:
     # the Stepper's arrays (the neighbour list as if full rows of 1.5 lattice neighbours)
     per = (5 * dim + 2) * item + 16 + 1 + 12 + 4 * (int(1.5 * lat) + 8) + 8 + 12
     need = count * per
-    try:
-        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        mem = 0
+    mem = available_memory()
     if count > L.MAX_PARTICLES or (mem and need > mem):
         limit = (f"the solver's limit of {L.MAX_PARTICLES:,}" if count > L.MAX_PARTICLES else
-                 f"this machine's {mem / 2**30:.1f} GiB of memory (it would need "
+                 f"the {mem / 2**30:.1f} GiB of memory available now (it would need "
                  f"{need / 2**30:.3g} GiB)")
         raise SceneError(f"{sc.source}: the scene would hold {count:.4g} particles, more than "
                          f"{limit}; use a coarser fluid.spacing (now {s:g} m) or smaller blocks "
@@ -56,10 +53,32 @@ def check_size(sc: Scene) -> int:
     return count
 
 
+def available_memory() -> int:
+    """Bytes of memory available now (Linux MemAvailable: free plus reclaimable cache), else
+    the total; 0 when unknown. The total passed 8e7 particles that then failed allocating."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
 ENERGY_EVERY = 10  # steps between checks of the energy watch
 
 
 class Simulation:
+    """The particles of a scene and its compiled step (SI units). advance() takes one step
+    and returns its dt (s); run(writer) steps to time.duration writing frames; time (s),
+    steps, frames and n (particles now) say where it is. field(name) is a live view of the
+    solver's arrays: the solver re-sorts its particles by grid cell, so copy what you keep
+    and use field("id") to tell particles apart."""
+
     def __init__(self, scene: Scene, phased: bool = False):
         self.scene = sc = scene
         self.dim = sc.dim
@@ -104,6 +123,9 @@ class Simulation:
         return self.stepper.n
 
     def field(self, name: str) -> np.ndarray:
+        """A live view of one field of the n particles now, in the solver's row order:
+        position (n, dim) m, velocity (n, dim) m/s, density (n,) kg/m^dim, pressure (n,) Pa,
+        id (n,). The next step changes it (and may re-sort the rows)."""
         s, n = self.stepper, self.stepper.n
         return {"position": lambda: s.pos[:, :n].T, "velocity": lambda: s.vel[:, :n].T,
                 "density": lambda: s.rho[:n], "pressure": lambda: s.prs[:n],

@@ -21,9 +21,9 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..console import HELP, friendly, note, progress_bar
+from ..console import HELP, friendly, note, progress_bar, require
 from ..errors import InputError, SphsimError
-from ..io.files import check_folder, write_atomically
+from ..io.files import check_folder, check_target, write_atomically
 from ..io.reader import Run, open_run
 from ..jit import jit
 
@@ -128,12 +128,20 @@ def plan_output(run_path: Path, out: str | None, still: float | None) -> Output:
     return Output(kind, path)
 
 
-def check_output(output: Output) -> None:
-    """Check output can be written: its folder exists (PNG folders are made) and takes files."""
+def check_output(output: Output, frames=(), overwrite: bool = False) -> None:
+    """Check output can be written: its folder exists (PNG folders are made) and takes files,
+    and no file is replaced without overwrite (the rule of files.check_target, as `sphsim
+    run` has it)."""
     if output.kind != "pngdir" and output.path.is_dir():
         raise InputError(f"cannot write {output.path}: it is a folder")
     if output.kind != "pngdir" and not output.folder.is_dir():
         raise InputError(f"cannot write {output.path}: folder {output.folder} does not exist")
+    if output.kind == "pngdir":
+        if output.path.is_dir():
+            for k in frames:
+                check_target(output.path / f"frame_{k:05d}.png", overwrite, "render: output")
+    else:
+        check_target(output.path, overwrite, "render: output")
     check_folder(output.folder)
 
 
@@ -473,9 +481,18 @@ class FrameRenderer:
             self._add_surface_actor()
         else:
             self._add_particle_actor(clim)
-        self.clock = self.plotter.add_text("t", position=(0.02, 0.93), viewport=True,
-                                           font_size=13, color="black")
+        # the time label scales with the window and sits a margin below its top edge, by
+        # its measured height (at a fixed 13 pt and 93 % up, 480x270 cut it off)
+        w, h = size
+        self.clock = self.plotter.add_text(f"t = {0:.{_time_decimals(run.times)}f} s",
+                                           position=(0.02, 0.5), viewport=True,
+                                           font_size=int(np.clip(round(13 * h / 720), 8, 40)),
+                                           color="black")
         _use_font(self.clock.GetTextProperty())
+        box = [0.0] * 4
+        self.clock.GetBoundingBox(self.plotter.renderer, box)
+        margin = max(3.0, 0.02 * h)
+        self.clock.SetPosition(max(3.0, 0.02 * w) / w, 1.0 - (box[3] - box[2] + margin) / h)
         self.time_decimals = _time_decimals(run.times)
         self._place_camera(camera)
 
@@ -687,15 +704,19 @@ def _report_run_state(run: Run) -> None:
         where = f" at frame {failed}" if failed >= 0 else ""
         t = run.status.get("time", float("nan"))
         note(f"the run went unstable{where} (t = {t:.4g} s); {have}")
+    elif state == "running" and run.killed:
+        note(f"the run's writer was killed before it finished; {have} (`sphsim repair "
+             f"{run.path}` marks it interrupted)")
     elif state == "running":
-        note(f"the run has not finished (still being written, or its process was killed); {have}")
+        note(f"the run is still being written; {have}")
     else:
         message = run.status.get("message") or ""
         note(f"the run stopped early ({state}{': ' + message if message else ''}); {have}")
 
 
 def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", clim=None,
-           size=(1280, 720), camera=None, surface=False, still=None, progress=True) -> Path:
+           size=(1280, 720), camera=None, surface=False, still=None, progress=True,
+           overwrite=False) -> Path:
     """Render the run at path; return the output path.
 
     out: .mp4, .gif, a folder for PNG frames (ends in '/', has no suffix, or
@@ -708,7 +729,10 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
     surface: draw a fluid surface instead of particles
     still: scene time (s): one PNG of the frame nearest it
     progress: progress bar and notes on stderr
+    overwrite: replace an existing output file (else it is refused)
     """
+    for module in ("pyvista", "imageio", "imageio_ffmpeg", "matplotlib"):
+        require(module, "render", "sphsim render")
     if isinstance(size, str):
         size = parse_size(size)
     if isinstance(clim, str):
@@ -726,7 +750,7 @@ def render(path, out=None, frames=None, every=1, fps=None, color_by="speed", cli
                 f"{output.path} is one image but {len(selected)} frames are selected: "
                 "use --still T, a single frame (--frames 7), or a folder for PNG frames"
             )
-        check_output(output)
+        check_output(output, selected, overwrite)
         _prepare_offscreen_gl()
         if output.kind == "mp4":
             size = (size[0] + size[0] % 2, size[1] + size[1] % 2)
@@ -784,14 +808,15 @@ def _select(run: Run, frames, every: int, still) -> list[int]:
 @click.option("--surface", is_flag=True, help="draw the fluid surface instead of particles")
 @click.option("--still", type=float, metavar="T",
               help="one PNG of the frame nearest scene time T (s)")
+@click.option("--overwrite", is_flag=True, help="replace an existing output file")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar or notes")
 @friendly
 def render_command(path, out, frames, every, fps, color_by, clim, size, camera, surface, still,
-                   quiet):
+                   overwrite, quiet):
     """Render a sphsim output file to a movie, PNG frames, or a still image."""
     written = render(path, out=out, frames=frames, every=every, fps=fps, color_by=color_by,
                      clim=clim, size=parse_size(size), camera=camera, surface=surface,
-                     still=still, progress=not quiet)
+                     still=still, progress=not quiet, overwrite=overwrite)
     if not quiet:
         click.echo(f"sphsim: wrote {written}", err=True)
 
