@@ -18,6 +18,7 @@ _API = {
     "Simulation": "sphsim.solver.simulation", "Writer": "sphsim.io.writer", "open_run": "sphsim.io.reader",
     "SphsimError": "sphsim.errors", "InputError": "sphsim.errors", "SceneError": "sphsim.errors",
     "UnstableError": "sphsim.errors", "OutputError": "sphsim.errors",
+    "sweep": "sphsim.sweep",  # sphsim.sweep(study, client=None): a parameter study's table
 }
 
 

@@ -139,7 +139,8 @@ class LazyGroup(click.Group):
 
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.io.export", "export_command"),
-            "bench": ("sphsim.bench.speed", "bench_command")}
+            "bench": ("sphsim.bench.speed", "bench_command"),
+            "sweep": ("sphsim.sweep.command", "sweep_command")}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))

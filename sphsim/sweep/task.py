@@ -1,0 +1,212 @@
+"""One run of a study, as a worker runs it: its scene to its own HDF5 file, the way `sphsim
+run` does, and its row of the study table read back from that file.
+
+A run is one call of run_one. Its file is the run's whole state, so the call is safe to
+repeat anywhere the study folder is visible:
+  - no file: a new run (Writer.create, which writes under a temporary name first);
+  - a file that is complete or unstable: nothing to do, its row is read back;
+  - a file left running or interrupted (a worker that died, a study stopped with Ctrl-C):
+    the run continues from its last checkpoint (io.resume: bit for bit), after waiting for
+    a writer on this machine that still runs; a file killed before its first frame holds
+    nothing and is started again.
+An unstable run is closed as unstable (exit 3 semantics: its file keeps every frame and the
+failing state) and reported, not raised, so nothing retries it. Dask retries a call only when
+its worker dies, and then this function resumes the file.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+from ..errors import InputError, OutputError, SphsimError, UnstableError
+
+# numba's parallel passes belong to the process: two runs in threads of one worker (a worker
+# started with more than one thread) would share, or with the workqueue layer break, them
+_RUN_LOCK = threading.Lock()
+WAIT_FOR_WRITER = 60.0  # s to wait for another live writer of the same file to stop
+STOP_POLL = 0.5  # s between looks at the study's stop flag
+
+
+class Stopped(Exception):
+    """The study was stopped (Ctrl-C in the command that submitted it)."""
+
+
+class StopFlag:
+    """poll() for Simulation.run: raises Stopped once the study's Dask Event named `name`
+    is set, or once the scheduler cannot be asked (the study's driver is gone: the run
+    stops at a step's end, its file closed and resumable, rather than being killed with its
+    worker). Looks at most every STOP_POLL s (each look is a call to the scheduler). Outside
+    a Dask worker (a run called directly) nothing can stop it."""
+
+    def __init__(self, name: str | None):
+        self.name, self.event, self.next = name, None, 0.0
+        if name is not None:
+            try:
+                from distributed import get_worker
+
+                get_worker()
+            except (ImportError, ValueError):
+                self.name = None
+
+    def is_set(self) -> bool:
+        if self.name is None:
+            return False
+        try:
+            if self.event is None:
+                from distributed import Event
+
+                self.event = Event(self.name)
+            return bool(self.event.is_set())
+        except BaseException:  # noqa: BLE001 - a closed comm, a cancelled call: no driver
+            return True
+
+    def __call__(self) -> None:
+        now = time.monotonic()
+        if now < self.next:
+            return
+        self.next = now + STOP_POLL
+        if self.is_set():
+            raise Stopped()
+
+
+def set_threads(threads: int) -> int:
+    import numba
+
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    return int(numba.get_num_threads())
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"pid {os.getpid()} on {socket.gethostname()}"
+
+
+def _open_for_resume(path: Path, sim):
+    """A Writer continuing `path` (resume), waiting for a live writer on this machine to
+    stop; None when the file holds no checkpoint yet (nothing written: start again)."""
+    from ..io.resume import resume
+
+    t0 = time.monotonic()
+    while True:
+        try:
+            return resume(path, sim)
+        except InputError as e:
+            msg = str(e)
+            if "holds no checkpoint yet" in msg:
+                return None
+            if "is still being written by process" in msg and time.monotonic() - t0 < WAIT_FOR_WRITER:
+                time.sleep(1.0)  # a run Dask moved while its first worker still ends
+                continue
+            raise
+
+
+def run_one(spec: dict) -> dict:
+    """Run (or continue, or find finished) one run of a study; returns its table row.
+
+    spec: source, text, overrides (the scene as `sphsim run SOURCE --set ...` loads it),
+    path (the run's file, absolute), threads, stop (a Dask Event name or None), metrics,
+    probes (see study.py). The row: file_row's keys and action (ran, resumed, skipped),
+    resumed_from_step, threads, worker, task_s (this call's wall time), start and end
+    (time.time() at the call's start and end, for the benchmark's overhead figures)."""
+    start = time.time()
+    t0 = time.perf_counter()
+    with _RUN_LOCK:
+        stop = StopFlag(spec.get("stop"))
+        if stop.is_set():  # queued when the study was stopped: leave it for the next one
+            return dict(status="pending", action="not started", start=start, end=time.time())
+        threads = set_threads(spec["threads"])
+        path = Path(spec["path"])
+        extra = dict(action="skipped", resumed_from_step=-1, threads=threads,
+                     worker=_worker_name())
+        try:
+            status = _run(spec, path, extra, stop)
+        except SphsimError as e:
+            status = dict(status="error", message=str(e))
+        row = file_row(path, spec) if path.exists() else dict(status="error")
+        row.update({k: v for k, v in status.items() if v is not None})
+        row.update(extra)
+    row.update(task_s=time.perf_counter() - t0, start=start, end=time.time())
+    return row
+
+
+def _run(spec: dict, path: Path, extra: dict, stop: StopFlag) -> dict:
+    from ..io.reader import open_run
+    from ..io.writer import Writer
+    from ..scene.loader import parse_scene
+    from ..solver.simulation import Simulation
+
+    writer = None
+    if path.exists():
+        with open_run(path) as run:
+            state = run.status_state
+        if state in ("complete", "unstable"):
+            return {}
+    sc = parse_scene(spec["text"], spec["source"], spec["overrides"])
+    sim = Simulation(sc)
+    if path.exists():
+        writer = _open_for_resume(path, sim)
+        if writer is not None:
+            extra.update(action="resumed", resumed_from_step=sim.steps)
+        else:
+            sim = Simulation(sc)
+    path.parent.mkdir(parents=True, exist_ok=True)  # a worker-local study folder
+    if writer is None:
+        writer = Writer.create(path, sim, overwrite=path.exists())
+        extra["action"] = "ran"
+    try:
+        sim.run(writer, poll=stop)
+    except UnstableError as e:
+        writer.close("unstable", str(e), sim)
+        return dict(status="unstable", message=str(e))
+    except (Stopped, KeyboardInterrupt):
+        writer.close("interrupted", f"the study was stopped at step {sim.steps}", sim)
+        return dict(status="interrupted")
+    except OutputError as e:
+        writer.close()
+        return dict(status="error", message=str(e))
+    except BaseException:
+        writer.close("error", "the run failed in its worker", sim)
+        raise
+    writer.close("complete", "", sim)
+    return {}
+
+
+# ---------------------------------------------------------------------------
+# the row of a run, from its file
+
+
+def file_row(path, spec: dict) -> dict:
+    """The study-table row of a run, from its file alone (so --report can rebuild it):
+    status (complete, unstable, interrupted, error; a file left "running" reads as
+    interrupted), message, steps, frames, t_end [s], wall_s (the run's wall time [s] at its
+    last frame, over all its pieces when resumed), particles (in the last frame), then the
+    metrics (sweep.metrics) and probe values."""
+    from ..io.reader import open_run
+    from . import metrics
+
+    try:
+        with open_run(path) as run:
+            st = run.status_state
+            row = dict(status={"running": "interrupted"}.get(st, st),
+                       message=str(run.status.get("message", "")) if st != "running" else "",
+                       steps=int(run.steps[-1]) if run.n_frames else 0,
+                       frames=run.n_frames,
+                       t_end=float(run.times[-1]) if run.n_frames else 0.0,
+                       wall_s=float(run.walls[-1]) if run.n_frames else 0.0,
+                       particles=int(run.counts[-1]) if run.n_frames else 0)
+            if st in ("complete", "unstable") and int(run.status.get("step", -1)) >= 0:
+                row["steps"] = int(run.status["step"])
+            if st == "complete" and run.n_frames:
+                row.update(metrics.file_metrics(run, spec))
+    except InputError as e:
+        return dict(status="error", message=str(e))
+    return row
+
