@@ -953,24 +953,40 @@ def pareto_mask(cost, err) -> np.ndarray:
     return mask
 
 
-def run_accuracy(problems, knobs, duration: dict | None, log=None) -> list[dict]:
-    from .metrics import run_reference
+def run_accuracy(problems, knobs, duration: dict | None, log=None, cluster=None) -> list[dict]:
+    # each (point, problem) is one call through `sphsim sweep`'s machinery (sweep.engine): in
+    # this process one after another (cluster None), or one Dask task each on a cluster
+    from ..sweep.engine import execute
+    from ..sweep.task import reference_call
 
-    rows = []
     points = accuracy_points(problems, knobs)
+    calls = [(k, p) for k, pt in enumerate(points) for p in problems if p in pt["overrides"]]
+    items = [dict(problem=p, overrides=points[k]["overrides"][p],
+                  duration=None if duration is None else duration.get(p),
+                  threads=cluster.threads if cluster is not None else None) for k, p in calls]
+    results: dict = {}
+
+    def done(i, res, err):
+        results[calls[i]] = (res, err)
+        k, p = calls[i]
+        if log and err is None:
+            log(f"  [{k + 1}/{len(points)}] {points[k]['label']:<34} {p:<16} "
+                f"{res['call_s']:6.1f} s" + ("  UNSTABLE" if res.get("unstable") else ""))
+
+    execute(cluster, reference_call, items, done, prefix="sphsim-accuracy")
+    for res, err in results.values():
+        if err is not None:
+            raise err
+    rows = []
     for k, pt in enumerate(points):
         row = dict(point=pt["label"], knob=pt["knob"], value=pt["value"])
         for p in problems:
             if p not in pt["overrides"]:
                 row[f"{p}.skipped"] = 1.0
                 continue
-            t0 = time.perf_counter()
-            res = run_reference(p, pt["overrides"][p], None if duration is None else duration.get(p))
-            if log:
-                log(f"  [{k + 1}/{len(points)}] {pt['label']:<34} {p:<16} "
-                    f"{time.perf_counter() - t0:6.1f} s" + ("  UNSTABLE" if res.get("unstable") else ""))
+            res = results[(k, p)][0]
             for key, v in res.items():
-                if key != "message":
+                if key not in ("message", "call_s"):
                     row[f"{p}.{key}"] = v
             if res.get("unstable"):
                 row[f"{p}.message"] = res.get("message", "")
@@ -1228,11 +1244,16 @@ def _check_out(path: str | None, what: str) -> None:
 @click.option("--duration", type=click.FloatRange(0, None, min_open=True),
               help="With --accuracy: scene seconds per run (default: each scene's own; "
                    "--quick: 0.1 s in 2D, 0.05 s in 3D).")
+@click.option("--workers", type=click.IntRange(1, None),
+              help="With --accuracy: run the points on a local Dask cluster of this many "
+                   "workers, each with --threads Numba threads (default: one after another here).")
+@click.option("--scheduler", metavar="tcp://HOST:8786",
+              help="With --accuracy: run the points on this Dask scheduler's workers.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress lines.")
 def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat, threads_text,
                   precision,
                   csv_path, json_path, plot_path, phases, overhead, output_frames, accuracy, quick,
-                  problems, duration, quiet):
+                  problems, duration, workers, scheduler, quiet):
     """Time the solver against particle count (the paper's Section 4.3 and Figures 3-4).
 
     Each count resizes the scene (spacing and h fixed; the domain and blocks
@@ -1263,7 +1284,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
     try:
         if accuracy:
             _accuracy_command(problems, quick, duration, threads, csv_path, json_path, plot_path,
-                              to_err, log)
+                              to_err, log, workers, scheduler)
             return
         base = load_scene(scene, list(overrides) + ([f"scene.precision={precision!r}".replace("'", '"')]
                                                      if precision else []))
@@ -1330,7 +1351,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
 
 
 def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_path, plot_path,
-                      to_err, log):
+                      to_err, log, workers=None, scheduler=None):
     import numba
 
     from .metrics import REFERENCES
@@ -1351,9 +1372,19 @@ def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_pa
         durations = {p: duration for p in problems}
     elif quick:
         durations = {p: QUICK_DURATION[p] for p in problems}
+    from ..sweep import engine
+
+    if workers and scheduler:
+        raise click.BadParameter("give --workers or --scheduler, not both", param_hint="--workers")
+    cluster = (engine.local_cluster(*engine.plan(10**6, workers, threads[0] or 1)) if workers else
+               engine.connect(scheduler, threads=threads[0] or 1) if scheduler else None)
     log(f"bench --accuracy: {', '.join(problems)}; {'quick' if quick else 'full'} sweep, "
-        f"{numba.get_num_threads()} thread(s)")
-    rows = run_accuracy(problems, knobs, durations, log=log)
+        + (cluster.description if cluster else f"{numba.get_num_threads()} thread(s)"))
+    try:
+        rows = run_accuracy(problems, knobs, durations, log=log, cluster=cluster)
+    finally:
+        if cluster is not None:
+            cluster.close()
     machine = machine_info()
     text = [accuracy_table(rows, problems), "", "mass / energy / momentum bookkeeping "
             "(mass_error: particles lost or made; energy_growth: max (E(t) - E(0)) / E_pot(0); "

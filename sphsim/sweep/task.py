@@ -210,3 +210,22 @@ def file_row(path, spec: dict) -> dict:
         return dict(status="error", message=str(e))
     return row
 
+
+
+# ---------------------------------------------------------------------------
+# `sphsim bench --accuracy`'s calls
+
+
+def reference_call(item: dict) -> dict:
+    """One point of `sphsim bench --accuracy` as a task: bench.metrics.run_reference
+    (problem, overrides, duration) with `threads` Numba threads (None: as they are), no file
+    written. Adds call_s, the call's wall time [s]."""
+    from ..bench.metrics import run_reference
+
+    with _RUN_LOCK:
+        if item.get("threads"):
+            set_threads(item["threads"])
+        t0 = time.perf_counter()
+        res = run_reference(item["problem"], item["overrides"], item["duration"])
+        res["call_s"] = time.perf_counter() - t0
+    return res

@@ -2,7 +2,8 @@
 for bit; a killed worker's run resumes from its file on another worker, equal to an
 uninterrupted run; a study stopped with Ctrl-C continues with the same command, skipping
 what it finished; a changed axis value is a new run; an unstable run is recorded, not
-retried; a bad axis is refused before anything runs. One LocalCluster of 2 worker processes x 1 Numba thread serves
+retried; a bad axis is refused before anything runs; `bench --accuracy` gives the same
+numbers through the cluster. One LocalCluster of 2 worker processes x 1 Numba thread serves
 the module; the scenes are small_scene's 100 particles (its compiled passes are shared with
 the rest of the suite), a 1,600-particle one where a run must last long enough to be
 stopped."""
@@ -317,3 +318,22 @@ def test_dry_run_lists_every_run_and_writes_nothing(tmp_path, cli):
     assert "the 2 repeats will be equal; set block.0.jitter" in out
     assert not (tmp_path / "d").exists()
 
+
+
+# -- bench --accuracy through the same machinery ------------------------------------------------
+
+
+def test_bench_accuracy_points_on_the_cluster_equal_those_run_here(cluster):
+    from sphsim.bench import speed
+
+    knobs = [("time.cfl", "=", [0.5])]
+    dur = {"tank2d": 0.03, "martin_moyce_2d": 0.03}
+    here = speed.run_accuracy(list(dur), knobs, dur)
+    there = speed.run_accuracy(list(dur), knobs, dur, cluster=cluster)
+    assert len(here) == len(there) == 2
+    for a, b in zip(here, there):
+        assert a.keys() == b.keys()
+        for k in a:
+            if "wall_s" in k or "compile_s" in k or "pareto" in k:
+                continue  # timings (and what is decided on them)
+            assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k  # equal, or both nan
