@@ -121,8 +121,11 @@ def local_cluster(workers: int, threads: int, dashboard: str | None = ":8787") -
                                    env=env, memory_limit=0, silence_logs=logging.ERROR,
                                    dashboard_address=dashboard)
             client = Client(cluster)
-    except OSError as e:
-        raise InputError(f"cannot start a local Dask cluster ({e})") from None
+    except (OSError, RuntimeError) as e:
+        # (a worker process that cannot start: its spawn re-runs the main script, which a
+        # script read from stdin lacks and a script without `if __name__ == "__main__":` loops)
+        raise InputError(f"cannot start a local Dask cluster ({e}); from a Python script, run "
+                         "the study under `if __name__ == \"__main__\":`, or pass a client") from None
     finally:
         if main:
             signal.signal(signal.SIGINT, old)

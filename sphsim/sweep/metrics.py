@@ -54,8 +54,9 @@ def _needs(run, fields) -> bool:
     return all(f in run.fields for f in fields)
 
 
-def _conservation(run, sc, H: float) -> dict:
-    """bench.metrics.Recorder.conservation over the stored frames."""
+def _conservation(run, sc, H: float, ke_final: bool = False) -> dict:
+    """bench.metrics.Recorder.conservation over the stored frames (and ke_final, the
+    kinetic energy of the last frame / the initial potential energy, as the tank's)."""
     if not _needs(run, ("velocity", "density")):
         return {}
     sim0 = _Frame(run, 0, ("position",))
@@ -68,7 +69,10 @@ def _conservation(run, sc, H: float) -> dict:
     e_ref = M.energy(pos0, np.zeros_like(pos0), None, sc["fluid.mass"], sc["gravity.g"],
                      sc["domain.lo"])["potential"]
     mtot = sc["fluid.mass"] * int(run.counts[0])
-    return rec.conservation(e_ref, mtot * math.sqrt(2 * g * H))
+    out = rec.conservation(e_ref, mtot * math.sqrt(2 * g * H))
+    if ke_final:
+        out["ke_final"] = rec.KE[-1] / e_ref
+    return out
 
 
 def tank(run, sc) -> dict:
@@ -102,7 +106,7 @@ def tank(run, sc) -> dict:
                            - M.surface_height(pos, s, ax, b["lo"], b["hi"], floor)) / H
     out.update(M.mass_error(int(run.counts[-1]), sc["fluid.mass"], int(run.counts[0]),
                             rho0 * M.block_volume(sc)))
-    out.update(_conservation(run, sc, H))
+    out.update(_conservation(run, sc, H, ke_final=True))
     return out
 
 

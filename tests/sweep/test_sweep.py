@@ -337,3 +337,32 @@ def test_bench_accuracy_points_on_the_cluster_equal_those_run_here(cluster):
             if "wall_s" in k or "compile_s" in k or "pareto" in k:
                 continue  # timings (and what is decided on them)
             assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k  # equal, or both nan
+
+
+# -- metrics ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name,overrides,close", [
+    ("tank2d", ["time.duration=0.2", "output.interval=0.005", "fluid.spacing=0.04"],
+     ["p_rms", "p_bottom", "drift_rms", "surface_drop"]),
+    ("martin_moyce_2d", ["time.duration=0.2", "fluid.spacing=0.005715"],
+     ["front_rel_rms", "height_rel_rms", "front_Z_end", "height_H_end"]),
+])
+def test_a_reference_scene_s_runs_carry_bench_accuracy_s_metrics(name, overrides, close, tmp_path,
+                                                                 cluster):
+    # read back from the frames, they match the live run's (sampled every step) within the
+    # sampling: the frames' time mean of the pressure, the table times between frames
+    from sphsim.bench.metrics import run_reference
+
+    ax = overrides[-1].split("=")
+    study = write_study(tmp_path / "m.toml", f'[study]\nscene = "{name}"\nset = '
+                        f'{json.dumps(overrides[:-1])}\n[axes]\n"{ax[0]}" = [{ax[1]}]\n')
+    row = sphsim.sweep(study, client=cluster.client)[0]
+    live = run_reference(name, overrides)
+    assert row["status"] == "complete"
+    missing = set(live) - set(row) - {"compile_s", "unstable"}
+    assert not missing
+    for k in ("steps", "particles", "mass_error", "t_end"):
+        assert row[k] == live[k], k
+    for k in close:
+        assert row[k] == pytest.approx(live[k], rel=0.05, abs=1e-6), k
