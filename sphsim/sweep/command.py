@@ -123,8 +123,9 @@ def sweep_command(study_path, dry_run, report, metric, axis, plot_path, schedule
         cluster = engine.connect(scheduler, scheduler_file, threads or study.threads or 1)
     t0 = time.perf_counter()
     try:
-        rows = run_study(study, cluster, workers=workers, threads=threads, progress=not quiet,
-                         log=say)
+        with _StopSignals():
+            rows = run_study(study, cluster, workers=workers, threads=threads,
+                             progress=not quiet, log=say)
     except KeyboardInterrupt:
         done = sum(1 for r in study.runs
                    if state_of(study.folder / r.file) in ("complete", "unstable"))
@@ -151,6 +152,35 @@ def sweep_command(study_path, dry_run, report, metric, axis, plot_path, schedule
                    f"{r['run']} ({r.get('file')}): {r.get('status')}: {r.get('message', '')}",
                    err=True)
         sys.exit(1)
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM stop the study (engine.execute: the runs close their files at a
+    step's end); a second one leaves at once."""
+
+    def __enter__(self):
+        import signal
+
+        from .engine import STOP
+
+        STOP.clear()
+        self.old = {}
+
+        def handler(sig, frame):
+            STOP.set()
+            raise KeyboardInterrupt
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # (a background job ignores SIGINT)
+                self.old[sig] = signal.signal(sig, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, old in self.old.items():
+            signal.signal(sig, old)
+        return False
 
 
 def _report(study, metric, axis, plot_path, say) -> None:

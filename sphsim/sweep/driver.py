@@ -128,7 +128,8 @@ def run_study(study: Study, cluster: engine.Cluster | None = None, workers: int 
         owned = cluster is None and bool(todo)
         if owned:
             w, threads = engine.plan(len(todo), workers, threads)
-        threads = threads or 1
+        elif threads is None:
+            threads = cluster.threads if cluster is not None else 1
         run_specs = specs(study, threads)
         rows = [base_row(study, r) for r in study.runs]
         for i, s in enumerate(states):

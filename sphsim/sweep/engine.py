@@ -21,12 +21,16 @@ import signal
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 
 from ..errors import InputError
 
 GRACE = 30.0  # s a stopped study waits for its running tasks to close their files
 POLL = 0.5  # s between progress updates while waiting for results
+# set by the command's SIGINT / SIGTERM handler as well as raising KeyboardInterrupt: a
+# KeyboardInterrupt that lands in a library's clean-up is lost, this is looked at every POLL
+STOP = threading.Event()
 
 
 def usable_cores() -> int:
@@ -116,7 +120,9 @@ def local_cluster(workers: int, threads: int, dashboard: str | None = ":8787") -
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        with dask.config.set(cfg):
+        with dask.config.set(cfg), warnings.catch_warnings():
+            # a busy port 8787 moves the dashboard to a free one: the address printed says so
+            warnings.filterwarnings("ignore", message="Port .* is already in use")
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    env=env, memory_limit=0, silence_logs=logging.ERROR,
                                    dashboard_address=dashboard)
@@ -241,6 +247,12 @@ def _executing(dask_scheduler=None, keys=()):
                if ts.key in keys)
 
 
+def _executing_keys(dask_scheduler=None, keys=()):
+    keys = set(keys)
+    return [ts.key for ws in dask_scheduler.workers.values() for ts in ws.executing
+            if ts.key in keys]
+
+
 def _running(client, keys: set) -> int:
     try:
         return int(client.run_on_scheduler(_executing, keys=list(keys)))
@@ -253,9 +265,10 @@ def execute(cluster: Cluster | None, fn, items: list, on_result, progress=None,
     """Call fn(item) for every item, as one Dask task each (in this process when cluster is
     None), and on_result(i, result, error) as each ends (error: the exception, or None).
 
-    Ctrl-C (KeyboardInterrupt) sets the Dask Event whose name each item carries under
-    stop_key (items that are dicts get it), waits up to GRACE s for the running tasks to
-    return (they close their files), reports them, cancels the rest and re-raises."""
+    Ctrl-C (KeyboardInterrupt) marks the stop name each item carries under stop_key (items
+    that are dicts get it) as stopped in every worker (task.mark_stopped), waits up to GRACE
+    s for the tasks to return (running runs close their files, queued ones return at once),
+    reports them, cancels the rest and re-raises."""
     if cluster is None:
         for i, item in enumerate(items):
             try:
@@ -264,11 +277,12 @@ def execute(cluster: Cluster | None, fn, items: list, on_result, progress=None,
                 res, err = None, e
             on_result(i, res, err)
         return
-    from distributed import Event, wait
+    from distributed import wait
+
+    from .task import mark_stopped
 
     client = cluster.client
     stop_name = f"{prefix}-stop-{uuid.uuid4().hex[:8]}"
-    stop = Event(stop_name, client=client)
     if items and isinstance(items[0], dict):
         items = [dict(it, **{stop_key: stop_name}) for it in items]
     tag = uuid.uuid4().hex[:6]  # a key of its own per submission: the scheduler may still
@@ -290,6 +304,8 @@ def execute(cluster: Cluster | None, fn, items: list, on_result, progress=None,
 
     try:
         while pending:
+            if STOP.is_set():
+                raise KeyboardInterrupt
             try:
                 res = wait(list(pending), timeout=POLL, return_when="FIRST_COMPLETED")
                 done, pending = set(res.done), set(res.not_done)
@@ -301,9 +317,18 @@ def execute(cluster: Cluster | None, fn, items: list, on_result, progress=None,
     except KeyboardInterrupt:
         # tasks that start from now on return at once (task.run_one looks at the flag), the
         # running ones at the end of their step, their files closed as interrupted
-        stop.set()
+        client.run(mark_stopped, stop_name, on_error="ignore")
+        # what has not started is dropped now (a worker that joined since, a restarted one,
+        # has not been told); what runs is waited for
+        try:
+            running = set(client.run_on_scheduler(_executing_keys, keys=list(keys)))
+        except Exception:  # noqa: BLE001 - then every task is waited for
+            running = set(keys)
+        idle = [f for f in pending if f.key not in running]
+        client.cancel(idle)
+        pending -= set(idle)
         if progress is not None:
-            progress.refresh(_running(client, keys))
+            progress.refresh(len(running))
         deadline = time.monotonic() + GRACE
         try:
             while pending and time.monotonic() < deadline:

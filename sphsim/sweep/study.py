@@ -103,7 +103,7 @@ class Study:
     fixed: list[str]
     axes: list[tuple[list[str], list[tuple]]]  # (keys, values per point) per axis, in order
     repeat: dict | None
-    threads: int
+    threads: int | None  # Numba threads per run; None: as the cluster is sized
     metrics: str  # "tank", "martin_moyce" or "none" (resolved from "auto")
     probes: list[Probe] = field(default_factory=list)
     runs: list[Run] = field(default_factory=list)
@@ -186,8 +186,9 @@ def _build(doc: dict, path: Path | None, source: str, base_dir: Path, folder) ->
     f = folder if folder is not None else st.get("folder", path.stem if path else name)
     if not isinstance(f, (str, Path)) or not str(f).strip():
         raise _fail(source, "[study] folder", "expected a folder name (a string)")
-    threads = st.get("threads", 1)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    threads = st.get("threads")  # None: the cluster's choice (engine.plan)
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or
+                                threads < 1):
         raise _fail(source, "[study] threads", f"expected a whole number of Numba threads per "
                     f"run, at least 1; got {threads!r}")
     metrics = st.get("metrics", "auto")

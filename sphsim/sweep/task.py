@@ -28,47 +28,32 @@ from ..errors import InputError, OutputError, SphsimError, UnstableError
 # started with more than one thread) would share, or with the workqueue layer break, them
 _RUN_LOCK = threading.Lock()
 WAIT_FOR_WRITER = 60.0  # s to wait for another live writer of the same file to stop
-STOP_POLL = 0.5  # s between looks at the study's stop flag
 
 
 class Stopped(Exception):
     """The study was stopped (Ctrl-C in the command that submitted it)."""
 
 
+# The studies stopped in this process: the driver, on Ctrl-C, runs mark_stopped on every
+# worker (Client.run), so a run looks at a set in its own process after each step instead
+# of asking the scheduler (1,600 runs asking twice a second would be 3,200 requests/s)
+_STOPPED: set[str] = set()
+
+
+def mark_stopped(name: str) -> None:
+    _STOPPED.add(name)
+
+
 class StopFlag:
-    """poll() for Simulation.run: raises Stopped once the study's Dask Event named `name`
-    is set, or once the scheduler cannot be asked (the study's driver is gone: the run
-    stops at a step's end, its file closed and resumable, rather than being killed with its
-    worker). Looks at most every STOP_POLL s (each look is a call to the scheduler). Outside
-    a Dask worker (a run called directly) nothing can stop it."""
+    """poll() for Simulation.run: raises Stopped once the study named `name` is stopped."""
 
     def __init__(self, name: str | None):
-        self.name, self.event, self.next = name, None, 0.0
-        if name is not None:
-            try:
-                from distributed import get_worker
-
-                get_worker()
-            except (ImportError, ValueError):
-                self.name = None
+        self.name = name
 
     def is_set(self) -> bool:
-        if self.name is None:
-            return False
-        try:
-            if self.event is None:
-                from distributed import Event
-
-                self.event = Event(self.name)
-            return bool(self.event.is_set())
-        except BaseException:  # noqa: BLE001 - a closed comm, a cancelled call: no driver
-            return True
+        return self.name is not None and self.name in _STOPPED
 
     def __call__(self) -> None:
-        now = time.monotonic()
-        if now < self.next:
-            return
-        self.next = now + STOP_POLL
         if self.is_set():
             raise Stopped()
 
@@ -112,7 +97,7 @@ def run_one(spec: dict) -> dict:
     """Run (or continue, or find finished) one run of a study; returns its table row.
 
     spec: source, text, overrides (the scene as `sphsim run SOURCE --set ...` loads it),
-    path (the run's file, absolute), threads, stop (a Dask Event name or None), metrics,
+    path (the run's file, absolute), threads, stop (the study's stop name, or None), metrics,
     probes (see study.py). The row: file_row's keys and action (ran, resumed, skipped),
     resumed_from_step, threads, worker, task_s (this call's wall time), start and end
     (time.time() at the call's start and end, for the benchmark's overhead figures)."""
