@@ -104,7 +104,10 @@ def sweep_command(study_path, dry_run, report, metric, axis, plot_path, schedule
         raise InputError("--metric, --axis and --plot go with --report")
     if threads is not None and threads < 1:
         raise InputError(f"--threads {threads}: give 1 or more")
-    study = load_study(study_path, folder)
+    from pathlib import Path
+
+    # (--out is relative to the working folder; [study] folder to the sweep file's)
+    study = load_study(study_path, Path(folder).resolve() if folder else None)
     states = [state_of(study.folder / r.file) for r in study.runs]
     if report:
         _report(study, metric, axis, plot_path, say)

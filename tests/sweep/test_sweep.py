@@ -366,3 +366,14 @@ def test_a_reference_scene_s_runs_carry_bench_accuracy_s_metrics(name, overrides
         assert row[k] == live[k], k
     for k in close:
         assert row[k] == pytest.approx(live[k], rel=0.05, abs=1e-6), k
+
+
+def test_the_docs_name_every_column_and_study_key():
+    from conftest import ROOT
+    from sphsim.sweep import study, table
+
+    doc = (ROOT / "docs" / "sweep.md").read_text()
+    for col in table.FIRST + table.LATER:
+        assert f"`{col}`" in doc, col
+    for key in study.TABLES["study"] | study.TABLES["repeat"] | study.TABLES["probe"]:
+        assert re.search(rf"^{key} = ", doc, re.M), key
