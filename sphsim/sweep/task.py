@@ -74,23 +74,39 @@ def _worker_name() -> str:
         return f"pid {os.getpid()} on {socket.gethostname()}"
 
 
+def _checkpoint(path: Path) -> int:
+    """The file's current checkpoint slot (-1: none written yet, or unreadable)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r", swmr=True) as f:
+            return int(f["checkpoint/current"][()])
+    except (OSError, KeyError, ValueError):
+        return -1
+
+
 def _open_for_resume(path: Path, sim):
-    """A Writer continuing `path` (resume), waiting for a live writer on this machine to
-    stop; None when the file holds no checkpoint yet (nothing written: start again)."""
+    """A Writer continuing `path` (resume), once no live process on this machine writes it
+    (a run Dask moved while its first worker still ends); None when the file holds no
+    checkpoint yet (killed before its first frame: nothing to keep, start again)."""
+    from ..io.reader import open_run
     from ..io.resume import resume
+    from ..io.writer import live_writer
 
     t0 = time.monotonic()
     while True:
-        try:
-            return resume(path, sim)
-        except InputError as e:
-            msg = str(e)
-            if "holds no checkpoint yet" in msg:
-                return None
-            if "is still being written by process" in msg and time.monotonic() - t0 < WAIT_FOR_WRITER:
-                time.sleep(1.0)  # a run Dask moved while its first worker still ends
-                continue
-            raise
+        with open_run(path) as run:
+            pid = live_writer(str(run.status.get("message", ""))) if run.status_state == "running" else None
+        if pid is None:
+            break
+        if time.monotonic() - t0 > WAIT_FOR_WRITER:
+            raise InputError(f"{path}: process {pid} on this machine still writes it after "
+                             f"{WAIT_FOR_WRITER:.0f} s; stop it, and the run resumes with the "
+                             "next invocation")
+        time.sleep(1.0)
+    if _checkpoint(path) < 0:
+        return None
+    return resume(path, sim)
 
 
 def run_one(spec: dict) -> dict:

@@ -267,6 +267,32 @@ def test_a_study_stopped_with_ctrl_c_continues_with_the_same_command(tmp_path, c
     assert len(resumed) == len(stopped) and all(r["resumed_from_step"] > 0 for r in resumed)
 
 
+
+def test_a_file_killed_before_its_first_frame_starts_again(tmp_path, cli):
+    # (in this process: the task as a worker calls it)
+    from sphsim.io.writer import Writer
+    from sphsim.scene.loader import load_scene
+    from sphsim.solver.simulation import Simulation
+    from sphsim.sweep.driver import specs, state_of
+    from sphsim.sweep.study import load_study
+    from sphsim.sweep.task import run_one
+
+    write_scene(tmp_path / "small.toml", small_scene(2))
+    st = load_study(write_study(tmp_path / "e.toml", '[study]\nscene = "small.toml"\n[axes]\n'
+                                '"time.cfl" = [0.2]\n'))
+    spec = specs(st, 1)[0]
+    path = st.folder / st.runs[0].file
+    st.folder.mkdir()
+    w = Writer.create(path, Simulation(load_scene(tmp_path / "small.toml", ["time.cfl=0.2"])))
+    w.f.close()  # as a kill leaves it: "running", no frame, no checkpoint
+    assert state_of(path) == "partial" and status_of(path)["state"] == "running"
+    row = run_one(spec)
+    assert row["status"] == "complete" and row["action"] == "ran"
+    ref = tmp_path / "ref.h5"
+    ok(cli("run", tmp_path / "small.toml", "--set", "time.cfl=0.2", "--out", ref, "-q"))
+    same_file_content(path, ref)
+
+
 # -- bad input ----------------------------------------------------------------------------------
 
 BAD = [
