@@ -20,7 +20,10 @@ except ImportError:  # tests/ is not a package
 
 
 def invoke(*args):
-    return CliRunner().invoke(export_command, [str(a) for a in args])
+    # the group's help names: click (>= 8.1.8) caches a command's help option the first time
+    # it is built, and one built here with only --help broke test_cli_run's `sphsim export -h`
+    return CliRunner().invoke(export_command, [str(a) for a in args],
+                              help_option_names=["-h", "--help"])
 
 
 @pytest.mark.parametrize("fmt", ["vtu", "vtp"])
