@@ -239,15 +239,10 @@ class ProgressBar:
             self.bar.close()
 
 
-def _executing(dask_scheduler=None, keys=()):
-    """On the scheduler: how many of `keys` its workers report executing (heartbeats), not
-    only assigned (a small study's tasks are all assigned at once, queued in the workers)."""
-    keys = set(keys)
-    return sum(1 for ws in dask_scheduler.workers.values() for ts in ws.executing
-               if ts.key in keys)
-
-
 def _executing_keys(dask_scheduler=None, keys=()):
+    """On the scheduler: which of `keys` its workers report executing (their heartbeats),
+    not only assigned (a small study's tasks are all assigned at once, queued in the
+    workers)."""
     keys = set(keys)
     return [ts.key for ws in dask_scheduler.workers.values() for ts in ws.executing
             if ts.key in keys]
@@ -255,7 +250,7 @@ def _executing_keys(dask_scheduler=None, keys=()):
 
 def _running(client, keys: set) -> int:
     try:
-        return int(client.run_on_scheduler(_executing, keys=list(keys)))
+        return len(client.run_on_scheduler(_executing_keys, keys=list(keys)))
     except Exception:  # noqa: BLE001 - a count for the bar only
         return 0
 

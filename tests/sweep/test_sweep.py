@@ -16,6 +16,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -343,6 +344,20 @@ def test_dry_run_lists_every_run_and_writes_nothing(tmp_path, cli):
     # block 0 has no jitter, so its seeds change nothing: said before anything runs
     assert "the 2 repeats will be equal; set block.0.jitter" in out
     assert not (tmp_path / "d").exists()
+
+
+def test_sphsim_sweep_is_the_api_before_and_after_the_package_is_imported():
+    # sphsim.sweep is both the package and the function: lazily the function, and once the
+    # package is imported (Python then sets the attribute to it) the callable package
+    import inspect
+
+    fn = sphsim.__getattr__("sweep")
+    assert callable(fn) and callable(sphsim.sweep)
+    assert list(inspect.signature(fn).parameters)[:2] == ["study", "client"]
+    code = ("import sphsim, inspect; f = sphsim.sweep; import sphsim.sweep.study; "
+            "print(f.__name__, callable(sphsim.sweep), type(sphsim.sweep).__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["sweep", "True", "_CallableModule"], out.stderr
 
 
 
