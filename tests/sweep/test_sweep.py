@@ -131,7 +131,7 @@ def test_a_study_gives_the_files_of_separate_runs_and_a_changed_value_is_a_new_r
             assert a[k] == b[k], k
 
 
-def test_an_unstable_run_is_recorded_and_not_retried(tmp_path, cluster):
+def test_an_unstable_run_is_recorded_and_not_retried(tmp_path, cluster, cli):
     write_scene(tmp_path / "small.toml", small_scene(2))
     study = write_study(tmp_path / "u.toml", '[study]\nscene = "small.toml"\nset = '
                         '["time.duration=0.2"]\n[axes]\n"time.dt" = [0.0, 0.005]\n')
@@ -142,7 +142,12 @@ def test_an_unstable_run_is_recorded_and_not_retried(tmp_path, cluster):
     path = tmp_path / "u" / bad["file"]
     assert status_of(path)["state"] == "unstable"
     before = digest(path)
-    again = sphsim.sweep(study, client=cluster.client)
+    # again, through the command and the cluster's scheduler file: nothing is run again
+    sched = tmp_path / "scheduler.json"
+    cluster.client.write_scheduler_file(str(sched))
+    res = ok(cli("sweep", study, "--scheduler-file", sched))
+    assert "1 finished (skipped), 1 unstable (recorded, not retried), 0 to resume" in res.stderr
+    again = json.loads((tmp_path / "u" / "study.json").read_text())["rows"]
     assert [r["action"] for r in again] == ["skipped", "skipped"]
     assert again[1]["status"] == "unstable" and digest(path) == before
 
