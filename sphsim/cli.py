@@ -165,12 +165,14 @@ class LazyGroup(click.Group):
 
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.io.export", "export_command"),
-            "bench": ("sphsim.bench.speed", "bench_command")}
+            "bench": ("sphsim.bench.speed", "bench_command"),
+            "sweep": ("sphsim.sweep.command", "sweep_command")}
     # their lines in `sphsim --help`, so that listing them imports none of them (the bench
     # module imports numba: `sphsim --help` took 1.3 s)
     SHORT = {"render": "Render a run to a movie, PNG frames, or a still image.",
              "export": "Export a run to VTK files (one per frame) and a ParaView .pvd.",
-             "bench": "Time the solver against particle count; --accuracy for the trade."}
+             "bench": "Time the solver against particle count; --accuracy for the trade.",
+             "sweep": "Run a parameter study (a sweep file) on a Dask cluster."}
     # what each needs beyond the core install (pyproject's extras)
     EXTRAS = {"render": "render", "export": "render"}
 
@@ -197,7 +199,8 @@ class LazyGroup(click.Group):
             except ImportError as e:
                 raise click.ClickException(
                     f"`sphsim {name}` needs {getattr(e, 'name', None) or e}, which is not "
-                    f"installed: pip install 'sphsim[{self.EXTRAS.get(name, 'render,plot')}]'") from None
+                    f"installed: pip install " + (f"'sphsim[{self.EXTRAS[name]}]'" if name in
+                                                  self.EXTRAS else "sphsim again")) from None
         return super().get_command(ctx, name)
 
 
