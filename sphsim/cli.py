@@ -164,7 +164,7 @@ class LazyGroup(click.Group):
     """Commands whose modules are heavy (PyVista, matplotlib) load only when used."""
 
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
-            "export": ("sphsim.io.export", "export_command"),
+            "export": ("sphsim.viz.export", "export_command"),
             "bench": ("sphsim.bench.speed", "bench_command"),
             "sweep": ("sphsim.sweep.command", "sweep_command")}
     # their lines in `sphsim --help`, so that listing them imports none of them (the bench

@@ -79,7 +79,7 @@ def test_shipped_scene_starts_at_rest_density(path, cli):
 def test_the_package_ships_every_scene_of_configs():
     # sphsim/scenes/ is what a pip install has (`sphsim bench --accuracy` reads the reference
     # problems from it); configs/ keeps the same files for the source tree and the README
-    from sphsim.bench.metrics import REFERENCES, configs_dir
+    from sphsim.accuracy.metrics import REFERENCES, configs_dir
     from sphsim.scene.loader import builtin_scene_names, builtin_scenes_dir
 
     assert configs_dir() == builtin_scenes_dir()

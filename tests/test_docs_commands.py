@@ -42,7 +42,7 @@ def test_a_documented_command_parses_and_selects_frames(doc, line):
     if name == "render":
         from sphsim.viz.render import render_command as command
     else:
-        from sphsim.io.export import export_command as command
+        from sphsim.viz.export import export_command as command
     ctx = command.make_context(f"sphsim {name}", args)  # raises on a bad option
     frames = parse_frames(ctx.params.get("frames"), README_RUN_FRAMES)
     assert frames and max(frames) < README_RUN_FRAMES

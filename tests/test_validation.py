@@ -32,7 +32,7 @@ import pytest
 
 from conftest import CONFIGS, toml_text
 from sphsim.physics import kernels
-from sphsim.bench import metrics
+from sphsim.accuracy import metrics
 from sphsim.scene.loader import load_scene, parse_scene
 from sphsim.solver.simulation import Simulation
 

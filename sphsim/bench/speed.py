@@ -12,7 +12,7 @@ paper's per-phase times (ms and ticks of 1e-5 ms, Zhang 2024 Figures 3-4),
 the writer's time per frame, the cost of the phase clocks, memory per
 particle and the fitted growth exponent p of ms/step ~ N^p.
 
-Accuracy: `--accuracy` runs the reference problems (sphsim.bench.metrics) at points
+Accuracy: `--accuracy` runs the reference problems (sphsim.accuracy.metrics) at points
 that move one knob at a time away from the shipped defaults, and reports each
 problem's error against wall time with the Pareto front marked.
 
@@ -35,6 +35,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from ..accuracy.metrics import PRIMARY, REFERENCES, configs_dir
 from ..console import HELP
 from ..physics.kernels import KERNELS
 from ..solver.scheme import Step
@@ -932,9 +933,6 @@ PROBLEMS = ("tank2d", "martin_moyce_2d")
 QUICK_DURATION = {"tank2d": 0.1, "tank3d": 0.05, "martin_moyce_2d": 0.1, "martin_moyce_3d": 0.05}
 
 #: The error each problem is judged by (lower is better) and the other errors reported.
-PRIMARY = {"tank2d": ["p_rms"], "tank3d": ["p_rms"],
-           "martin_moyce_2d": ["front_rel_rms", "height_rel_rms"],
-           "martin_moyce_3d": ["front_rel_rms", "height_rel_rms"]}
 REPORTED = {"tank": ["p_rms", "p_bottom", "rho_max_err", "drift_rms", "surface_drop"],
             "martin_moyce": ["front_rms", "front_rel_rms", "height_rms", "height_rel_rms",
                              "front_points", "height_points"]}
@@ -945,7 +943,6 @@ def accuracy_points(problems, knobs) -> list[dict]:
     """The sweep: the shipped defaults, then one knob at a time. Each point maps a
     problem name to its `table.key=value` overrides (a knob value equal to a
     scene's own is dropped for that scene)."""
-    from .metrics import configs_dir
     from ..scene.loader import load_scene
     from ..solver.simulation import Simulation
 
@@ -1406,7 +1403,6 @@ def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_pa
                       to_err, log, workers=None, scheduler=None):
     import numba
 
-    from .metrics import REFERENCES
 
     problems = [p.strip() for p in problems_text.split(",") if p.strip()]
     bad = [p for p in problems if p not in REFERENCES]

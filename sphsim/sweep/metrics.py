@@ -1,11 +1,11 @@
 """A run's metrics, read back from its file: the accuracy metrics of `sphsim bench
---accuracy` (bench.metrics) where the study's scene is a reference problem, and the study's
+--accuracy` (accuracy.metrics) where the study's scene is a reference problem, and the study's
 probes.
 
-bench.metrics samples a live run every step; a study's run is its file (it may have been
+accuracy.metrics samples a live run every step; a study's run is its file (it may have been
 resumed on another worker, so nothing sampled in memory survives), so here the same metric
 functions are applied to the stored frames: the tank's pressures are averaged over the
-frames of the last bench.metrics.PRESSURE_WINDOW of the run instead of every step, and the
+frames of the last accuracy.metrics.PRESSURE_WINDOW of the run instead of every step, and the
 Martin & Moyce front and height are interpolated linearly between frames to the tables'
 times instead of taken at the first step after each. With the shipped scenes' frame
 intervals the two differ by a fraction of the errors they measure; the keys are the same.
@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from ..bench import metrics as M
+from ..accuracy import metrics as M
 
 
 class _Frame:
@@ -55,7 +55,7 @@ def _needs(run, fields) -> bool:
 
 
 def _conservation(run, sc, H: float, ke_final: bool = False) -> dict:
-    """bench.metrics.Recorder.conservation over the stored frames (and ke_final, the
+    """accuracy.metrics.Recorder.conservation over the stored frames (and ke_final, the
     kinetic energy of the last frame / the initial potential energy, as the tank's)."""
     if not _needs(run, ("velocity", "density")):
         return {}
@@ -76,7 +76,7 @@ def _conservation(run, sc, H: float, ke_final: bool = False) -> dict:
 
 
 def tank(run, sc) -> dict:
-    """bench.metrics.tank_metrics' keys from the frames (pressure_samples: the frames
+    """accuracy.metrics.tank_metrics' keys from the frames (pressure_samples: the frames
     averaged)."""
     if not _needs(run, ("pressure", "density", "id")):
         return {}
@@ -111,7 +111,7 @@ def tank(run, sc) -> dict:
 
 
 def martin_moyce(run, sc) -> dict:
-    """bench.metrics.mm_metrics' keys from the frames."""
+    """accuracy.metrics.mm_metrics' keys from the frames."""
     ax = M.up_axis(sc["gravity.g"])
     g = float(np.linalg.norm(sc["gravity.g"]))
     floor = float(sc["domain.lo"][ax])

@@ -13,7 +13,7 @@ STATUS_MARK = {"complete": "o", "unstable": "x"}
 
 def default_metric(study, rows: list[dict]) -> str:
     """The reference problem's primary error, else the first probe, else wall_s."""
-    from ..bench.speed import PRIMARY
+    from ..accuracy.metrics import PRIMARY
 
     if study.metrics == "tank":
         return PRIMARY["tank2d"][0]

@@ -61,7 +61,7 @@ NAME_CHARS = re.compile(r"[^A-Za-z0-9.,=+-]")
 def builtin_scenes() -> dict[str, Path | None]:
     """Scene names a study may give instead of a path: the package's built-in dam break and
     the shipped configs/ (present in a source checkout)."""
-    from ..bench.metrics import configs_dir
+    from ..accuracy.metrics import configs_dir
 
     out: dict[str, Path | None] = {"dambreak": None}  # None: the package's own copy
     d = configs_dir()

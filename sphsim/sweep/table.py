@@ -7,7 +7,7 @@ status (complete, unstable, interrupted, pending, failed, error), action (this
 invocation: ran, resumed, skipped), steps, frames, t_end [s], wall_s (the run's own wall
 time at its last frame [s], over all its pieces when resumed), task_s (this invocation's
 task [s], setup and file included), particles (in the last frame), resumed_from_step (-1:
-not resumed), threads (Numba), worker, file, hash, message, then the metrics (bench.metrics
+not resumed), threads (Numba), worker, file, hash, message, then the metrics (accuracy.metrics
 keys) and probe.NAME values (units: docs/sweep.md). JSON: {"study", "source", "scene",
 "folder", "axes", "columns", "rows"} with NaN written as null.
 """

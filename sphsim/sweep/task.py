@@ -218,10 +218,10 @@ def file_row(path, spec: dict) -> dict:
 
 
 def reference_call(item: dict) -> dict:
-    """One point of `sphsim bench --accuracy` as a task: bench.metrics.run_reference
+    """One point of `sphsim bench --accuracy` as a task: accuracy.metrics.run_reference
     (problem, overrides, duration) with `threads` Numba threads (None: as they are), no file
     written. Adds call_s, the call's wall time [s]."""
-    from ..bench.metrics import run_reference
+    from ..accuracy.metrics import run_reference
 
     with _RUN_LOCK:
         if item.get("threads"):

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from conftest import toml_text
-from sphsim.bench.metrics import energy, eos_of
+from sphsim.accuracy.metrics import energy, eos_of
 from sphsim.scene.loader import parse_scene
 from sphsim.solver.simulation import Simulation
 

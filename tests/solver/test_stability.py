@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, read_frames, small_scene, status_of, toml_text
-from sphsim.bench import metrics
+from sphsim.accuracy import metrics
 from sphsim.errors import UnstableError
 from sphsim.io.writer import Writer
 from sphsim.scene.loader import load_scene, parse_scene

@@ -398,7 +398,7 @@ def test_a_reference_scene_s_runs_carry_bench_accuracy_s_metrics(name, overrides
                                                                  cluster):
     # read back from the frames, they match the live run's (sampled every step) within the
     # sampling: the frames' time mean of the pressure, the table times between frames
-    from sphsim.bench.metrics import run_reference
+    from sphsim.accuracy.metrics import run_reference
 
     ax = overrides[-1].split("=")
     study = write_study(tmp_path / "m.toml", f'[study]\nscene = "{name}"\nset = '

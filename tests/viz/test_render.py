@@ -10,9 +10,10 @@ from click.testing import CliRunner
 
 from sphsim.errors import InputError
 from sphsim.io.reader import open_run
-from sphsim.viz.render import (FrameRenderer, color_range, fluid_fraction_grid, nice_range,
-                           parse_camera, parse_clim, parse_size, plan_output, quantity_title,
-                           render, render_command, surface_mesh, view_axes)
+from sphsim.viz.render import (FrameRenderer, color_range, nice_range, parse_camera, parse_clim,
+                               parse_size, plan_output, quantity_title, render, render_command,
+                               view_axes)
+from sphsim.viz.surface import fluid_fraction_grid, surface_mesh
 
 try:
     from . import _synth

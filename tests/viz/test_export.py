@@ -1,4 +1,4 @@
-"""Exporting sphsim runs to VTK files (sphsim/io/export.py)."""
+"""Exporting sphsim runs to VTK files (sphsim/viz/export.py)."""
 
 import os
 import xml.etree.ElementTree as ET
@@ -10,7 +10,7 @@ import pyvista as pv
 from click.testing import CliRunner
 
 from sphsim.errors import InputError
-from sphsim.io.export import export, export_command
+from sphsim.viz.export import export, export_command
 from sphsim.io.reader import open_run
 
 try:

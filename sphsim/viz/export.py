@@ -20,9 +20,9 @@ import click
 import numpy as np
 
 from ..errors import InputError
-from .reader import Run, open_run
+from ..io.reader import Run, open_run
 from ..console import HELP, friendly, note, progress_bar, require
-from .files import check_folder, check_target, kind_of, write_atomically
+from ..io.files import check_folder, check_target, kind_of, write_atomically
 
 FORMATS = ("vtu", "vtp")  # point clouds
 SURFACE_FORMATS = ("ply", "obj", "vtp")  # surfaces (--surface), for Blender and ParaView
@@ -78,7 +78,7 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False,
     N-th selected frame; overwrite: replace files an earlier export left there (the
     rule of files.check_target, as `sphsim run` has it); surface: write the fluid's
     surface per frame instead (fmt ply, obj or vtp; default folder <stem>_surface; the
-    mesh of `sphsim render --surface`, viz.render.surface_mesh, in m). Returns the .pvd
+    mesh of `sphsim render --surface`, viz.surface.surface_mesh, in m). Returns the .pvd
     path (vtu, vtp) or the folder (ply, obj: Blender imports them one by one).
     """
     if surface:
@@ -100,8 +100,8 @@ def export(path, fmt="vtu", out_dir=None, frames=None, every=1, progress=False,
         if surface and fmt != "vtp":
             pvd = None  # (a .pvd lists VTK XML files only)
         if surface:
-            # (the surface is render's; only an export with --surface reaches into viz)
-            from ..viz.render import surface_mesh
+            # (pyvista loads only for an export with --surface)
+            from .surface import surface_mesh
         made = kind_of(folder) is None
         if not made:
             check_folder(folder)  # (says so when it is a file, not a folder)

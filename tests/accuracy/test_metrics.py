@@ -1,4 +1,4 @@
-"""The accuracy metrics (sphsim/bench/metrics.py) on arrays whose answers are known."""
+"""The accuracy metrics (sphsim/accuracy/metrics.py) on arrays whose answers are known."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from sphsim.bench import metrics
+from sphsim.accuracy import metrics
 
 
 def test_an_exactly_hydrostatic_column_has_no_pressure_error():

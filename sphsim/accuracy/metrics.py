@@ -49,6 +49,10 @@ MM_HEIGHT = np.array([
     (3.06, 0.28), (3.44, 0.22), (4.20, 0.17), (5.25, 0.11), (7.40, 0.06)])
 
 REFERENCES = ("tank2d", "tank3d", "martin_moyce_2d", "martin_moyce_3d")
+# the errors that rank a point of the speed/accuracy trade, per problem (their mean)
+PRIMARY = {"tank2d": ["p_rms"], "tank3d": ["p_rms"],
+           "martin_moyce_2d": ["front_rel_rms", "height_rel_rms"],
+           "martin_moyce_3d": ["front_rel_rms", "height_rel_rms"]}
 
 #: Quantile used to locate the surge front and the residual height: the
 #: 99th percentile, so a few splashed particles do not move either.

@@ -1,0 +1,1 @@
+"""Stage 4: the reference problems and the accuracy metrics of their runs."""
