@@ -44,7 +44,7 @@ def test_an_adaptive_step_lands_on_the_frame_times():
 
 
 def test_settling_damps_the_start_to_rest_and_then_the_clock_starts_at_zero():
-    sim = sim_of(time={"settle": 0.05}, block={})
+    sim = sim_of(time={"settle": 0.05})
     steps = sim.settle()
     assert steps > 10 and sim.settle_steps == steps
     assert sim.time == 0.0 and sim.steps == 0
