@@ -2,6 +2,7 @@
 
     python benchmarks/compare_revisions.py REV [REV ...] [--particles 10000] [--steps 200]
         [--threads 2] [--rounds 3] [--warmup 20]
+    python benchmarks/compare_revisions.py REV [REV ...] --start [--rounds 3]
 
 Each revision is checked out into a temporary git worktree and the same
 workload (the built-in dam break resized to --particles, warm JIT cache,
@@ -21,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 WORKLOAD = r"""
@@ -43,6 +45,38 @@ assert os.path.realpath(sphsim.__file__).startswith(os.path.realpath(os.getcwd()
 print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
 """
 
+START = r"""
+import numba, sys
+from sphsim import load_scene, Simulation
+numba.set_num_threads(int(sys.argv[1]))
+Simulation(load_scene(None, ["time.duration=100"])).run(max_steps=2)
+"""
+
+
+def starts(a, trees, tmp) -> int:
+    cold: dict[str, list[float]] = {r: [] for r in a.revs}
+    warm: dict[str, list[float]] = {r: [] for r in a.revs}
+    for rnd in range(a.rounds):
+        for rev, wt in trees.items():
+            cache = tmp / f"start-{rnd}-{rev.replace('/', '_')}"
+            env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(cache))
+            for into in (cold, warm):
+                t0 = time.perf_counter()
+                out = subprocess.run([sys.executable, "-c", START, str(a.threads)], env=env,
+                                     capture_output=True, text=True, cwd=str(wt))
+                if out.returncode:
+                    print(f"{rev}: failed\n{out.stderr[-2000:]}")
+                    return 1
+                into[rev].append(time.perf_counter() - t0)
+    print(f"{'revision':14s} {'cold s (median)':>16s} {'vs first':>9s} {'warm s (median)':>16s} {'vs first':>9s}")
+    c0, w0 = statistics.median(cold[a.revs[0]]), statistics.median(warm[a.revs[0]])
+    for rev in a.revs:
+        c, w = statistics.median(cold[rev]), statistics.median(warm[rev])
+        print(f"{rev:14s} {c:16.2f} {c0 / c:8.2f}x {w:16.2f} {w0 / w:8.2f}x   "
+              f"cold {', '.join(f'{t:.1f}' for t in cold[rev])}; warm {', '.join(f'{t:.2f}' for t in warm[rev])}")
+    print(f"start of the built-in dam break + 2 steps, threads {a.threads}, {a.rounds} rounds")
+    return 0
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -52,6 +86,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--start", action="store_true", help="time cold and warm starts instead")
     a = ap.parse_args()
     root = Path(__file__).resolve().parents[1]
     tmp = Path(tempfile.mkdtemp(prefix="sphsim-revs-"))
@@ -63,6 +98,8 @@ def main() -> int:
         trees[rev] = wt
     times: dict[str, list[float]] = {r: [] for r in a.revs}
     try:
+        if a.start:
+            return starts(a, trees, tmp)
         for rnd in range(a.rounds + 1):  # round 0 fills each revision's JIT cache
             for rev, wt in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(tmp / "cache"))

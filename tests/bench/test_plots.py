@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from sphsim.bench import speed  # noqa: E402
-from sphsim.solver.stepper import PHASES  # noqa: E402
+PHASES = speed.PHASES
 
 
 def speed_rows():
