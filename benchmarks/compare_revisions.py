@@ -38,11 +38,12 @@ ov = [f"block.0.hi=[{nx*s},{ny*s},{nz*s}]", f"domain.hi=[{3*nx*s},{1.6*ny*s},{nz
       "time.duration=100"]
 sim = Simulation(load_scene(None, ov))
 sim.run(max_steps=warmup)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 sim.run(max_steps=steps)
+cpu = 1000 * (time.process_time() - c0) / steps
 import sphsim
 assert os.path.realpath(sphsim.__file__).startswith(os.path.realpath(os.getcwd())), sphsim.__file__
-print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
+print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps, "cpu": cpu}))
 """
 
 START = r"""
@@ -97,6 +98,7 @@ def main() -> int:
                        check=True, capture_output=True)
         trees[rev] = wt
     times: dict[str, list[float]] = {r: [] for r in a.revs}
+    cpus: dict[str, list[float]] = {r: [] for r in a.revs}
     try:
         if a.start:
             return starts(a, trees, tmp)
@@ -112,12 +114,18 @@ def main() -> int:
                 res = json.loads(out.stdout.strip().splitlines()[-1])
                 if rnd:
                     times[rev].append(res["ms"])
+                    cpus[rev].append(res["cpu"])
         base = statistics.median(times[a.revs[0]])
-        print(f"{'revision':14s} {'ms/step (median)':>17s} {'runs':>24s} {'vs first':>9s}")
+        # CPU ms/step (the process's CPU time, all its threads): on a loaded machine less
+        # disturbed than the wall time, as other processes' time is not counted
+        cbase = statistics.median(cpus[a.revs[0]])
+        print(f"{'revision':14s} {'ms/step (median)':>17s} {'runs':>24s} {'vs first':>9s} "
+              f"{'CPU ms/step':>12s} {'vs first':>9s}")
         for rev in a.revs:
             med = statistics.median(times[rev])
             runs = ", ".join(f"{t:.2f}" for t in times[rev])
-            print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.2f}x")
+            cmed = statistics.median(cpus[rev])
+            print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.3f}x {cmed:12.3f} {cbase / cmed:8.3f}x")
         print(f"particles {res['n']}, threads {a.threads}, {a.steps} steps after {a.warmup} x "
               f"{a.rounds} rounds")
     finally:

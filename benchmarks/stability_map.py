@@ -62,7 +62,7 @@ def run_one(path: str, overrides: list[str], duration: float | None, q) -> None:
     """Child process: run the scene, sample energy, report a dict on q."""
     import numpy as np
 
-    from sphsim import metrics
+    from sphsim.accuracy import metrics
     from sphsim.errors import UnstableError
     from sphsim.scene.loader import load_scene
     from sphsim.solver.simulation import Simulation

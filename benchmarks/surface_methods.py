@@ -9,7 +9,7 @@ import sys, time
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "tests"))
 import numpy as np
 import _synth
-from sphsim.viz.render import surface_mesh
+from sphsim.viz.surface import surface_mesh
 import pysplashsurf, pyvista as pv
 
 s = 0.01

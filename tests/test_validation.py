@@ -31,8 +31,9 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, toml_text
-from sphsim.physics import kernels
 from sphsim.accuracy import metrics
+from sphsim.physics import kernels
+from sphsim.physics.viscosity import Mueller
 from sphsim.scene.loader import load_scene, parse_scene
 from sphsim.solver.simulation import Simulation
 
@@ -399,7 +400,7 @@ def mueller_lattice_factor(dim: int, spacing: float, h: float, density: str = "w
     r = np.sqrt((x * x).sum(1))
     keep = (r > 0) & (r < h)
     V = 1.0 / kernels.lattice_sum(dim, spacing, h, density)
-    C = kernels.constants(dim, h)["visc"]
+    C = Mueller.laplacian_constant(dim, h)
     return float(0.5 * np.sum(V * x[keep, 1] ** 2 * C * (h - r[keep])))
 
 

@@ -263,11 +263,12 @@ class Writer:
             f.create_dataset(f"particles/{name}", shape=shape, maxshape=(None,) + shape[1:], dtype=dt,
                              chunks=(rows,) + shape[1:], shuffle=comp != "none", **ckw)
         sdt = sim.dtype
-        for slot in (0, 1):
+        for slot in (0, 1):  # (chunks sized to the run like the frames': a 100-particle run's
+            # checkpoint took 1 MiB a dataset with chunks of 65,536)
             g = f.create_group(f"checkpoint/slot{slot}")
-            g.create_dataset("pos", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
-            g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
-            g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
+            g.create_dataset("pos", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, rows))
+            g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, rows))
+            g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(rows,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
         return cls(f, p, list(sc["output.fields"]), sc["output.precision"])

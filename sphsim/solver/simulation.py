@@ -308,7 +308,7 @@ class Simulation:
         fraction of a spacing); the clock then starts at 0 from that state, at rest.
         Emitters do not run. Returns the steps taken."""
         duration = self.scene["time.settle"]
-        if duration <= 0 or self.steps or self.frames:
+        if duration <= 0 or self.steps or self.frames or self.settle_steps:
             return 0
         s = self.stepper
         t, steps = 0.0, 0

@@ -144,7 +144,9 @@ def test_an_unstable_run_is_recorded_and_not_retried(tmp_path, cluster, cli):
     before = digest(path)
     # again, through the command and the cluster's scheduler file: nothing is run again
     sched = tmp_path / "scheduler.json"
-    cluster.client.write_scheduler_file(str(sched))
+    # (the address is what a scheduler file gives a client; Client.write_scheduler_file dumps
+    # scheduler_info, whose worker metrics may have tuple keys json refuses)
+    sched.write_text(json.dumps({"type": "Scheduler", "address": cluster.client.scheduler.address}))
     res = ok(cli("sweep", study, "--scheduler-file", sched))
     assert "1 finished (skipped), 1 unstable (recorded, not retried), 0 to resume" in res.stderr
     again = json.loads((tmp_path / "u" / "study.json").read_text())["rows"]
@@ -290,7 +292,8 @@ def test_a_file_killed_before_its_first_frame_starts_again(tmp_path, cli):
     path = st.folder / st.runs[0].file
     st.folder.mkdir()
     w = Writer.create(path, Simulation(load_scene(tmp_path / "small.toml", ["time.cfl=0.2"])))
-    w.f.close()  # as a kill leaves it: "running", no frame, no checkpoint
+    w.f.close()  # as a kill leaves it: "running", no frame, no checkpoint,
+    w.lock.release()  # and its lock gone with the process
     assert state_of(path) == "partial" and status_of(path)["state"] == "running"
     row = run_one(spec)
     assert row["status"] == "complete" and row["action"] == "ran"
