@@ -139,7 +139,8 @@ class LazyGroup(click.Group):
 
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.io.export", "export_command"),
-            "bench": ("sphsim.bench.speed", "bench_command")}
+            "bench": ("sphsim.bench.speed", "bench_command"),
+            "probes": ("sphsim.viz.probes", "probes_command")}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
@@ -165,6 +166,7 @@ def cli():
     sphsim run [SCENE.toml]      simulate a scene (default: the built-in dam break) to HDF5
     sphsim render OUT.h5         make a movie or pictures of a run
     sphsim export OUT.h5         write VTK files for ParaView or Blender
+    sphsim probes OUT.h5         the run's probes, gauges and wall forces: table, --csv, --plot
     sphsim bench                 time the solver against particle count; --accuracy for the trade
     sphsim params                list every scene parameter with unit, default and range
     sphsim check SCENE.toml      validate a scene and print its summary without running

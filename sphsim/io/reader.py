@@ -242,6 +242,30 @@ class Run:
             raise InputError(f"--every must be 1 or more, not {every}")
         return parse_frames(spec, self.n_frames)[::every]
 
+    # -- probes --------------------------------------------------------------
+
+    def probes(self) -> dict:
+        """The samples of the scene's probes, gauges and forces (empty for a file without
+        them): {"time": (k,) s, "step": (k,), "items": {name: {"data": (k,) or (k, dim),
+        "kind", "field", "unit", and the positions (m) the writer stored}}}, the samples
+        of every item cut to the rows that all of them hold (a run killed mid-write)."""
+        f = self._file
+        if "probes" not in f:
+            return dict(time=np.zeros(0), step=np.zeros(0, np.int64), items={})
+        try:
+            g = f["probes"]
+            names = [k for k in g if k not in ("time", "step")]
+            k = min([g[name].shape[0] for name in ["time", "step"] + names])
+            items = {}
+            for name in names:
+                ds = g[name]
+                items[name] = dict({a: _plain(v) for a, v in ds.attrs.items()},
+                                   data=np.asarray(ds[:k], np.float64))
+            return dict(time=np.asarray(g["time"][:k], np.float64),
+                        step=np.asarray(g["step"][:k], np.int64), items=items)
+        except (OSError, KeyError, ValueError) as e:
+            raise InputError(f"{self.path} is damaged: cannot read /probes: {_reason(e)}") from None
+
     # -- context manager ---------------------------------------------------
 
     def close(self) -> None:

@@ -63,6 +63,11 @@ def resume(path, sim) -> Writer:
         for name in fields:
             ds = f[f"particles/{name}"]
             ds.resize((rows,) + ds.shape[1:])
+        if "probes" in f:  # samples after the checkpoint will be taken again
+            g = f["probes"]
+            keep = int((g["time"][...] <= sim.time * (1 + 1e-12)).sum())
+            for name in g:
+                g[name].resize((keep,) + g[name].shape[1:])
         prec = f.attrs["precision"]
     except (KeyError, OSError, ValueError) as e:
         f.close()

@@ -203,6 +203,8 @@ class Writer:
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
+        if getattr(sim, "probes", None) is not None:
+            create_probes(f, sim.probes, sc["fluid.spacing"])
         w = cls(f, p, list(sc["output.fields"]), sc["output.precision"])
         w._tmp = tmp
         f.swmr_mode = True
@@ -251,6 +253,7 @@ class Writer:
                 ds[k] = val
                 ds.flush()
             self._k, self._off = k + 1, off + n
+            self.write_probes(sim)
             if failed:
                 self.set_status("unstable", sim.unstable["message"], step=sim.steps, time=sim.time,
                                 failed_frame=k)
@@ -259,6 +262,23 @@ class Writer:
         except (OSError, ValueError, RuntimeError) as e:  # h5py: a failed flush (full disk) is a RuntimeError
             raise OutputError(f"writing {self.path} failed at frame {sim.frames} ({e}); the frames "
                               "before it are kept and readable") from None
+
+    def write_probes(self, sim) -> None:
+        """Append the probes' samples taken since the last call (each frame, and at close:
+        a stopped run keeps every sample taken)."""
+        pr = getattr(sim, "probes", None)
+        if pr is None or "probes" not in self.f:
+            return
+        times, steps, vals = pr.take()
+        if not len(times):
+            return
+        g = self.f["probes"]
+        k = g["time"].shape[0]
+        for name, data in [("time", times), ("step", steps)] + list(vals.items()):
+            ds = g[name]
+            ds.resize((k + len(data),) + ds.shape[1:])
+            ds[k:] = data
+            ds.flush()
 
     def _checkpoint(self, sim) -> None:
         cd = self._current
@@ -289,6 +309,8 @@ class Writer:
         if self.f is None:
             return
         try:
+            if sim is not None:
+                self.write_probes(sim)
             if state is not None:
                 self.set_status(state, message, step=sim.steps if sim else -1,
                                 time=sim.time if sim else -1.0,
@@ -318,6 +340,24 @@ class Writer:
             return int(json.loads(self.f["status"][()].decode().strip())["failed_frame"])
         except (ValueError, KeyError):
             return -1
+
+
+def create_probes(f: h5py.File, probes, spacing: float) -> None:
+    """The /probes group (docs/output-format.md): time and step of each sample, and a
+    dataset per probe, gauge and force with its kind, unit and positions as attributes."""
+    g = f.create_group("probes")
+    g.attrs.update(rate=probes.rate, unit_rate="1/s", spacing=spacing,
+                   note="points within half a spacing of a wall sample half a spacing into "
+                        "the fluid (sampled_at); Shepard-normalised kernel averages")
+    g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(4096,))
+    g["time"].attrs["unit"] = "s"
+    g.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8", chunks=(4096,))
+    for it in probes.items:
+        shape = it["shape"]
+        ds = g.create_dataset(it["name"], shape=(0,) + shape, maxshape=(None,) + shape,
+                              dtype="f8", chunks=(4096,) + shape)
+        ds.attrs.update(kind=it["kind"], field=it["field"], unit=it["unit"],
+                        unit_positions="m", **it["attrs"])
 
 
 def writer_tag() -> str:

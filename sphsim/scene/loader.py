@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -33,6 +34,9 @@ class Scene:
     blocks: list[dict[str, Any]] = field(default_factory=list)
     emitters: list[dict[str, Any]] = field(default_factory=list)
     obstacles: list[dict[str, Any]] = field(default_factory=list)
+    probes: list[dict[str, Any]] = field(default_factory=list)  # [[probe]]
+    gauges: list[dict[str, Any]] = field(default_factory=list)  # [[gauge]]
+    forces: list[dict[str, Any]] = field(default_factory=list)  # [[force]]
     overrides: list[str] = field(default_factory=list)
 
     def __getitem__(self, name: str) -> Any:
@@ -46,7 +50,8 @@ class Scene:
         """Every resolved parameter as plain JSON-able data (stored in the output)."""
         out: dict[str, Any] = dict(self.values)
         for table, items in (("block", self.blocks), ("emitter", self.emitters),
-                             ("obstacle", self.obstacles)):
+                             ("obstacle", self.obstacles), ("probe", self.probes),
+                             ("gauge", self.gauges), ("force", self.forces)):
             for i, item in enumerate(items):
                 for k, v in item.items():
                     out[f"{table}.{i}.{k}"] = v
@@ -281,7 +286,8 @@ def _validate(raw: dict, text: str, source: str) -> Scene:
         values.update({f"{table}.{k}": v for k, v in t.items()})
     lists = {table: [_read_table(item, table, dim, source, f"[[{table}]] #{i}")
                      for i, item in enumerate(raw.get(table, []))] for table in ARRAY_TABLES}
-    scene = Scene(source, text, values, lists["block"], lists["emitter"], lists["obstacle"])
+    scene = Scene(source, text, values, lists["block"], lists["emitter"], lists["obstacle"],
+                  lists["probe"], lists["gauge"], lists["force"])
     _resolve(scene)
     return scene
 
@@ -392,6 +398,8 @@ def _resolve(sc: Scene) -> None:
                        "an emitter earlier (start), raise its max_particles above one nozzle "
                        "layer, or add a [[block]]")
 
+    _check_probes(sc)
+
     # equation of state and sound speed
     g = math.sqrt(sum(x * x for x in v["gravity.g"]))
     model = v["eos.model"]
@@ -429,3 +437,57 @@ def _resolve(sc: Scene) -> None:
     if v["time.dt_min"] > v["time.dt_max"]:
         raise fail("[time] dt_min", f"{v['time.dt_min']:g} s must not exceed dt_max = "
                    f"{v['time.dt_max']:g} s; lower dt_min or raise dt_max")
+
+
+def _check_probes(sc: Scene) -> None:
+    """[[probe]], [[gauge]] and [[force]]: names fit for a dataset and unique, points inside
+    the domain, a force patch on a wall of the domain."""
+    v, dim, src = sc.values, sc.dim, sc.source
+    lo, hi = v["domain.lo"], v["domain.hi"]
+    items = ([("probe", i, p) for i, p in enumerate(sc.probes)] +
+             [("gauge", i, p) for i, p in enumerate(sc.gauges)] +
+             [("force", i, p) for i, p in enumerate(sc.forces)])
+    if items and any(v["domain.periodic"]):
+        raise _fail(src, f"[[{items[0][0]}]] #0", "probes, gauges and forces are not supported "
+                    "with periodic axes (domain.periodic); remove them or the periodic axes")
+    seen: dict[str, str] = {}
+    for table, i, p in items:
+        where = f"[[{table}]] #{i}"
+        name = p["name"]
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", name) or name in (".", ".."):
+            raise _fail(src, f"{where} name", f"{_shown(name)!r} is not a usable name; use "
+                        "letters, digits, _ . or - (it names the dataset /probes/NAME)")
+        if name in ("time", "step"):
+            raise _fail(src, f"{where} name", f"{name!r} is reserved (/probes/{name} holds the "
+                        "sample times); choose another name")
+        if name in seen:
+            raise _fail(src, f"{where} name", f"{name!r} is also the name of {seen[name]}; give "
+                        "each probe, gauge and force its own name")
+        seen[name] = where
+        if table == "probe" and p["field"] == "velocity_z" and dim == 2:
+            raise _fail(src, f"{where} field", "'velocity_z' does not exist in a 2D scene; "
+                        "choose velocity_x, velocity_y, speed, pressure or density")
+        if table in ("probe", "gauge"):
+            at = p["at"]
+            for a in range(dim):
+                if not lo[a] <= at[a] <= hi[a]:
+                    raise _fail(src, f"{where} at", f"at[{a}] = {at[a]:g} m is outside the domain "
+                                f"({lo[a]:g}..{hi[a]:g} m on axis {a}); move the {table} inside")
+        else:
+            flat = [a for a in range(dim) if p["lo"][a] == p["hi"][a]]
+            if len(flat) != 1:
+                raise _fail(src, where, f"lo = {p['lo']} and hi = {p['hi']} must be equal on "
+                            "exactly one axis (the wall's) and apart on the others: the patch "
+                            f"is a {'segment' if dim == 2 else 'rectangle'} on a wall")
+            w = flat[0]
+            tol = 1e-9 * (hi[w] - lo[w])
+            if abs(p["lo"][w] - lo[w]) > tol and abs(p["lo"][w] - hi[w]) > tol:
+                raise _fail(src, f"{where} lo", f"the patch lies at {p['lo'][w]:g} m on axis {w}, "
+                            f"not on a wall of the domain (walls at {lo[w]:g} and {hi[w]:g} m); "
+                            "put it on one")
+            for a in range(dim):
+                if a != w and (p["hi"][a] < p["lo"][a] or p["lo"][a] < lo[a] - 1e-9 or
+                               p["hi"][a] > hi[a] + 1e-9):
+                    raise _fail(src, f"{where} hi", f"on axis {a} the patch {p['lo'][a]:g}.."
+                                f"{p['hi'][a]:g} m must run upwards and stay on the domain's wall "
+                                f"({lo[a]:g}..{hi[a]:g} m)")

@@ -71,8 +71,10 @@ FIELDS = ("position", "velocity", "density", "pressure", "id")
 
 # Tables that appear once ([table]) and tables that repeat ([[table]]).
 SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "forces", "viscosity",
-                 "time", "output", "watch")
-ARRAY_TABLES = ("block", "emitter", "obstacle")
+                 "time", "output", "watch", "probes")
+ARRAY_TABLES = ("block", "emitter", "obstacle", "probe", "gauge", "force")
+PROBE_FIELDS = {"pressure": "Pa", "density": "kg/m^dim", "speed": "m/s", "velocity_x": "m/s",
+                "velocity_y": "m/s", "velocity_z": "m/s"}  # (the sweep's probe fields too)
 
 PARAMS: tuple[Param, ...] = (
     # scene
@@ -226,6 +228,40 @@ PARAMS: tuple[Param, ...] = (
       "Stop when the total energy (kinetic + potential + elastic) exceeds its start, plus what "
       "emitters bring in, by this fraction (checked every 10 steps): the scheme is creating "
       "energy, an explosion the speed and density limits may miss. 0 turns it off.", lo=0.0),
+    # probes: [probes], [[probe]], [[gauge]], [[force]] (docs/probes.md)
+    P("probes", "rate", "float", "1/s", 0.0,
+      "Samples per second of scene time of every [[probe]], [[gauge]] and [[force]], written "
+      "to the output's /probes group (each frame flushes them); 0 samples after every step.",
+      lo=0.0, hi=1e9),
+    P("probe", "name", "str", "-", REQUIRED,
+      "Name of the probe (letters, digits, _ . -; unique among probes, gauges and forces): its "
+      "dataset /probes/NAME and its CSV column."),
+    P("probe", "field", "str", "-", "pressure",
+      "What it samples, the Shepard-normalised kernel average of the particles' values "
+      "(sum_j V_j W_ij f_j / sum_j V_j W_ij, V_j = m / rho_j; wall ghosts included for "
+      "pressure and density): pressure [Pa], density [kg/m^dim], speed or a velocity "
+      "component [m/s]. Where the fluid fraction sum_j V_j W_ij is below 0.5 (dry) pressure "
+      "reads 0 and the others NaN.", choices=tuple(PROBE_FIELDS)),
+    P("probe", "at", "vec", "m", REQUIRED,
+      "The sensor's position, inside the domain. A sensor within half a spacing of a wall "
+      "(on it, as a pressure transducer is) samples half a spacing into the fluid from the "
+      "wall on that axis: the kernel average is one-sided at a wall (docs/probes.md)."),
+    P("gauge", "name", "str", "-", REQUIRED,
+      "Name of the water-level gauge (unique among probes, gauges and forces)."),
+    P("gauge", "at", "vec", "m", REQUIRED,
+      "A point of the gauge's vertical line (its component along gravity is not used): the "
+      "gauge reads the height [m, from domain.lo along -gravity] of the highest point of the "
+      "line where the fluid fraction sum_j V_j W_ij crosses 0.5, sampled every quarter spacing."),
+    P("force", "name", "str", "-", REQUIRED,
+      "Name of the wall patch whose pressure force is integrated (unique among probes, "
+      "gauges and forces)."),
+    P("force", "lo", "vec", "m", REQUIRED,
+      "Low corner of the patch: a rectangle (a segment in 2D) on a wall of the domain, so lo "
+      "and hi are equal on the wall's axis and that coordinate is the wall's."),
+    P("force", "hi", "vec", "m", REQUIRED,
+      "High corner of the patch. The force [N; N/m in 2D] is the integral of the sampled "
+      "pressure (as a [[probe]]'s, half a spacing into the fluid) over the patch, on cells of "
+      "one spacing, pointing out of the fluid into the wall."),
     # block: [[block]]
     P("block", "lo", "vec", "m", REQUIRED, "Low corner of a box filled with particles on a lattice."),
     P("block", "hi", "vec", "m", REQUIRED, "High corner of the box."),
@@ -271,9 +307,10 @@ def reference_markdown() -> str:
         "Generated from `sphsim/scene/params.py` by `sphsim params --markdown`; do not edit by hand.",
         "",
         "A scene is a TOML file. Tables `[scene]`, `[domain]`, `[gravity]`, `[fluid]`, `[kernel]`,",
-        "`[eos]`, `[viscosity]`, `[time]`, `[output]` and `[watch]` appear once; `[[block]]`,",
-        "`[[emitter]]` and `[[obstacle]]` may repeat. Any parameter can be overridden on the command",
-        "line with `--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",
+        "`[eos]`, `[viscosity]`, `[time]`, `[output]`, `[watch]` and `[probes]` appear once;",
+        "`[[block]]`, `[[emitter]]`, `[[obstacle]]`, `[[probe]]`, `[[gauge]]` and `[[force]]` may",
+        "repeat. Any parameter can be overridden on the command line with",
+        "`--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",
         "Unknown keys are rejected. 'dim-vector' values have `scene.dim` components; y is up.",
         "",
     ]

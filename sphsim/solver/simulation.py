@@ -20,6 +20,7 @@ from .integrator import WATCH_CAUSES
 from ..scene.particles import Emitter, initial_particles, lattice_neighbours
 from ..scene.loader import Scene
 from .scheme import DtLimits
+from .probes import Sampler
 from .stepper import Stepper
 
 
@@ -97,6 +98,8 @@ class Simulation:
         self._energy_fail: float | None = None
         self._eos: dict | None = None  # metrics.eos_of, for the energy watch
         self.settle_steps = 0  # steps of settle() before step 0
+        # the scene's probes, gauges and forces (probes.py); None: none, nothing compiled
+        self.probes = Sampler(sc, self.choices) if sc.probes or sc.gauges or sc.forces else None
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -215,6 +218,8 @@ class Simulation:
         self.last_dt = dt
         if not nbad and self._collapse is None:
             self._watch_energy()
+            if self.probes is not None and self.probes.due(self.time):
+                self.probes.sample(self.stepper, self.time, self.steps)
         if nbad or self._collapse is not None or self._energy_fail is not None:
             self.unstable = self._diagnose(nbad)
             raise UnstableError(self.unstable["message"])
@@ -259,6 +264,8 @@ class Simulation:
         if self.steps == 0 and self.frames == 0:
             self.settle(poll)
             self.stepper.neighbour_pass()  # density and pressure for frame 0
+            if self.probes is not None:
+                self.probes.sample(self.stepper, self.time, self.steps)
             self._frame(writer)
         start = self.steps
         while self.time < duration * (1 - 1e-12):
@@ -339,6 +346,9 @@ class Simulation:
         s.n = n
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
         s.stale = True
+        s.moved2 = math.inf
+        if self.probes is not None:
+            self.probes.restart(self.time)
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
         self._energy = None  # the energy watch takes its reference anew

@@ -89,6 +89,9 @@ class Stepper:
         self.upart = np.zeros((grid.NCHUNK, 8), dt)
         self.stale = True  # the lists must be rebuilt before the next density
         self.builds = 0  # list builds so far
+        # the largest squared displacement since the last build (inf: the grid does not
+        # hold the particles): how far the probes look beyond h (probes.py)
+        self.moved2 = math.inf
         hint = max(8, int(neighbours_hint))
         # a first guess of a row (with half pairs about half the neighbours, plus room):
         # a row that outgrows it is planned anew from its count at the first build
@@ -209,6 +212,7 @@ class Stepper:
         run = self.passes["search"]
         self.builds += 1
         self.stale = False
+        self.moved2 = 0.0
         size = search.region_chunk(self.n)
         reg = self.reg[: -(-self.n // size) + 1]
         while True:
@@ -248,6 +252,7 @@ class Stepper:
         near a wall): a fluid that moves together, such as a surge along the floor,
         keeps its lists longer under the second."""
         nbad, d2, l0, l1, l2, h0, h1, h2 = result
+        self.moved2 = float(d2)
         skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
         if not d2 <= skin2:
             box2 = (float(h0) - float(l0)) ** 2 + (float(h1) - float(l1)) ** 2
@@ -342,6 +347,7 @@ class Stepper:
         self.n += k
         if k:
             self.stale = True
+            self.moved2 = math.inf
         return k
 
     def bytes_allocated(self) -> int:
