@@ -217,3 +217,61 @@ def test_resume_keeps_the_samples_up_to_its_checkpoint(tmp_path, cli):
     for name in pa["items"]:
         np.testing.assert_array_equal(pa["items"][name]["data"], pb["items"][name]["data"])
     assert math.isfinite(pa["items"]["side"]["data"][-1])
+
+
+def test_the_pass_equals_a_brute_force_sum_while_the_particles_move():
+    """Mid-collapse, between list builds (the particles have moved since the grid was made,
+    and then all of them a third of h more),
+    the pass's sums at points across the tank, on walls and in corners (the tables' points
+    and a grid), equal the sums over
+    every particle and its mirror images across the walls within h (numpy, float64)."""
+    from sphsim.physics.kernels import KERNELS
+
+    t = tank(time={"duration": 1.0})
+    t["block"] = [{"lo": [0.0, 0.0], "hi": [0.2, 0.3]}]
+    t["probe"] = [{"name": f"p{i}", "at": at} for i, at in enumerate(
+        [[0.0, 0.0], [0.05, 0.0], [0.1, 0.1], [0.0, 0.2], [0.25, 0.005], [0.6, 0.0],
+         [0.15, 0.31]])]
+    sim = Simulation(parse_scene(toml_text(t), "collapse.toml"))
+    sim.run(max_steps=300)
+    s = sim.stepper
+    while s.moved2 == 0.0 or s.stale:  # a step between builds, the particles moved
+        sim.advance()
+    # and all of them by a further (0.3, -0.2) h, as a fluid moving together may before its
+    # lists are rebuilt (Stepper.note_motion's second bound)
+    shift = np.array([0.3, -0.2]) * sim.h
+    s.pos[:, :s.n] += shift[:, None].astype(s.dtype)
+    s.moved2 = (math.sqrt(s.moved2) + float(np.hypot(*shift))) ** 2
+    pr = sim.probes
+    # the tables' points, and a grid over the water (some next to a cell's faces)
+    xs, ys = np.meshgrid(np.linspace(0, W, 45), np.linspace(0, 0.35, 27))
+    grid = np.stack([xs.ravel(), ys.ravel(), 0 * xs.ravel()], 1)
+    pr.points = np.concatenate([pr.points, grid])
+    pr.sums = np.zeros((len(pr.points), pr.sums.shape[1]))
+    pr.sample(s, sim.time, sim.steps)
+    n, h = s.n, sim.h
+    pos, rho, p = s.pos[:, :n].T.astype(float), s.rho[:n].astype(float), s.prs[:n].astype(float)
+    m = sim.scene["fluid.mass"]
+    k = KERNELS["wendland"]
+    lo, hi = np.zeros(2), np.array([W, 0.6])
+    for q, x in enumerate(pr.points[:, :2]):
+        images = [x]
+        walls = np.where(x - lo < hi - x, lo, hi)
+        near = [a for a in range(2) if abs(x[a] - walls[a]) < h]
+        for sub in ([0], [1], [0, 1]):
+            if all(a in near for a in sub):
+                y = x.copy()
+                y[sub] = 2 * walls[sub] - y[sub]
+                images.append(y)
+        s0 = sp = s0r = 0.0
+        for i, y in enumerate(images):
+            r = np.sqrt(((pos - y) ** 2).sum(1))
+            w = np.where(r < h, k.constant(2, h) * np.clip(1 - r / h, 0, None) ** 4 *
+                         (1 + 4 * r / h), 0.0) * m / rho
+            s0 += w.sum()
+            sp += (w * p).sum()
+            s0r += w.sum() if i == 0 else 0.0
+        got = pr.sums[q]
+        assert got[0] == pytest.approx(s0, rel=1e-5, abs=1e-9), q
+        assert got[1] == pytest.approx(sp, rel=1e-5, abs=1e-6), q
+        assert got[3] == pytest.approx(s0r, rel=1e-5, abs=1e-9), q
