@@ -249,6 +249,50 @@ def table_errors(sim_values, ref_values, prefix: str) -> dict:
 
 
 # ---------------------------------------------------------------------------
+# wall pressure (Lobovsky et al. 2014)
+
+#: The impact is the first crossing of this pressure, as a fraction of rho g H.
+IMPACT_LEVEL = 0.5
+#: The first peak is the largest pressure within this span of T after the impact.
+FIRST_PEAK_SPAN = 0.25
+
+
+def lobovsky_sensors(path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The digitised Lobovsky et al. 2014 pressures (shared/reference/validation/
+    lobovsky2014_H300_pressure_s1_s3_s4.csv: '#' lines, then sensor,z_mm,T,p_nd): sensor ->
+    (T = t sqrt(g/H), p / (rho g H)). (numpy's genfromtxt with names=True would take the
+    first '#' line for the header.)"""
+    import io
+
+    text = "".join(ln for ln in open(path) if not ln.startswith("#"))
+    d = np.genfromtxt(io.StringIO(text), delimiter=",", names=True)
+    return {int(s): (d["T"][d["sensor"] == s], d["p_nd"][d["sensor"] == s])
+            for s in np.unique(d["sensor"])}
+
+
+def impact_metrics(T, p, window=(3.2, 3.55)) -> dict:
+    """A wall sensor's pressure signal p(T) (both dimensionless: T = t sqrt(g/H),
+    p / (rho g H)): impact_T, the first crossing of IMPACT_LEVEL (interpolated linearly),
+    peak, the largest p within FIRST_PEAK_SPAN after it, and mean, the average of the
+    linearly interpolated signal over the window (nan where the signal does not cover it)."""
+    T, p = np.asarray(T, float), np.asarray(p, float)
+    order = np.argsort(T, kind="stable")
+    T, p = T[order], p[order]
+    up = np.flatnonzero((p[1:] >= IMPACT_LEVEL) & (p[:-1] < IMPACT_LEVEL))
+    out = dict(impact_T=math.nan, peak=math.nan, mean=math.nan)
+    if up.size:
+        k = up[0]
+        out["impact_T"] = float(T[k] + (T[k + 1] - T[k]) * (IMPACT_LEVEL - p[k]) /
+                                (p[k + 1] - p[k]))
+        near = (T >= out["impact_T"]) & (T <= out["impact_T"] + FIRST_PEAK_SPAN)
+        out["peak"] = float(p[near].max()) if near.any() else float(p[k + 1])
+    if T.size and T[0] <= window[0] and T[-1] >= window[1]:
+        x = np.linspace(window[0], window[1], 701)
+        out["mean"] = float(np.interp(x, T, p).mean())
+    return out
+
+
+# ---------------------------------------------------------------------------
 # conservation
 
 
