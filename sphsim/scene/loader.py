@@ -427,6 +427,13 @@ def _resolve(sc: Scene) -> None:
         v["eos.sound_speed"] = 10.0 * vref
     if model == "linear" and v["eos.k"] is None:
         v["eos.k"] = v["eos.sound_speed"] ** 2
+    if v["density.diffusion"] != "none" and v["density.method"] != "continuity":
+        raise fail("[density] diffusion", f"'{v['density.diffusion']}' needs the continuity "
+                   "equation: set density.method = 'continuity' (a summed density has no "
+                   "time derivative to diffuse)")
+    if v["density.method"] == "continuity" and any(v["domain.periodic"]):
+        raise fail("[density] method", "'continuity' is not supported with periodic axes "
+                   "(domain.periodic) yet; use 'summation' there")
     vm = v["viscosity.model"]
     if vm != "mueller" and v["viscosity.epsilon"] != 0:
         raise fail("[viscosity] epsilon", "is used only with model = 'mueller'; set that model "

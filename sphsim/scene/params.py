@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from ..physics.diffusion import DIFFUSION
 from ..physics.eos import EOS
 from ..physics.kernels import GRADIENT_CHOICES, KERNELS
 from ..physics.pressure import PRESSURE_FORMS
@@ -70,8 +71,8 @@ P = Param
 FIELDS = ("position", "velocity", "density", "pressure", "id")
 
 # Tables that appear once ([table]) and tables that repeat ([[table]]).
-SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "forces", "viscosity",
-                 "time", "output", "watch", "probes")
+SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "density", "forces",
+                 "viscosity", "time", "output", "watch", "probes")
 ARRAY_TABLES = ("block", "emitter", "obstacle", "probe", "gauge", "force")
 PROBE_FIELDS = {"pressure": "Pa", "density": "kg/m^dim", "speed": "m/s", "velocity_x": "m/s",
                 "velocity_y": "m/s", "velocity_z": "m/s"}  # (the sweep's probe fields too)
@@ -160,6 +161,19 @@ PARAMS: tuple[Param, ...] = (
       "0.7-0.75 rho0 (its kernel is cut off), so without the clamp the surface is under a "
       "large tension and a fluid at rest tears itself apart (docs/stability.md); false "
       "only for a fluid without a free surface."),
+    # density
+    P("density", "method", "str", "-", "summation",
+      "How the density is found: 'summation', the kernel sum over the neighbours (the "
+      "paper's; a free-surface particle's is 0.7-0.75 rho0); or 'continuity', "
+      "drho_i/dt = sum_j m v_ij . grad_i W_ij (+ density.diffusion), integrated with the "
+      "velocities (started from the summed density), so density diffusion can damp the "
+      "pressure noise.", choices=("summation", "continuity")),
+    P("density", "diffusion", "str", "-", "none",
+      "Density diffusion added to drho/dt (density.method = 'continuity' only): "
+      + _titles(DIFFUSION) + ". D_i = 2 delta h c sum_j d_ij |grad W_ij| / r_ij m / rho_j "
+      "over the real neighbours (physics/diffusion.py).", choices=DIFFUSION.names()),
+    P("density", "delta", "float", "-", 0.1,
+      "Coefficient delta of the density diffusion (0.1 is the usual value).", lo=0.0, hi=1.0),
     # forces
     P("forces", "pressure", "str", "-", "variational",
       "Form of the pressure force: 'variational', a_i = -sum_j m (p_i/rho_i^2 + p_j/rho_j^2) "
@@ -307,7 +321,8 @@ def reference_markdown() -> str:
         "Generated from `sphsim/scene/params.py` by `sphsim params --markdown`; do not edit by hand.",
         "",
         "A scene is a TOML file. Tables `[scene]`, `[domain]`, `[gravity]`, `[fluid]`, `[kernel]`,",
-        "`[eos]`, `[viscosity]`, `[time]`, `[output]`, `[watch]` and `[probes]` appear once;",
+        "`[eos]`, `[density]`, `[forces]`, `[viscosity]`, `[time]`, `[output]`, `[watch]` and",
+        "`[probes]` appear once;",
         "`[[block]]`, `[[emitter]]`, `[[obstacle]]`, `[[probe]]`, `[[gauge]]` and `[[force]]` may",
         "repeat. Any parameter can be overridden on the command line with",
         "`--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",

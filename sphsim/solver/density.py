@@ -20,6 +20,7 @@ from . import simd
 from .chunks import NCOLOUR, chunk_tasks, finished_range, task_chunk, written_range
 from .geometry import min_image, mirror_point, walls_of
 from ..jit import inline, jit, pjit
+from ..physics import diffusion
 from ..physics import eos as eos_terms
 from ..physics import kernels
 from ..physics import pressure as pressure_terms
@@ -156,7 +157,64 @@ def reorder_by_bits(nbr, at, q, cnt, bits, c):
     return c
 
 
-def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
+@jit
+def continuity_segment(T, row, a, b, GHOSTS, SCATTER, NOSLIP, DIFF, at, vi, rhoi, walls, pos,
+                       vel, dens, nbr, prm, drho, DIM):
+    """drho_i/dt over the entries a:b of a row (those within h, after density_segment moved
+    them to its front): -m sum_j (v_ij . x_ij) G_ij, G = |grad W| / r (the pressure force's
+    gradient), and with DIFF the density diffusion (physics/diffusion.py) of the real pairs;
+    with SCATTER j's share is added to drho[j] (a pair computed once). Wall ghosts (GHOSTS,
+    across `walls`) have j's density and a mirrored velocity, as in the force pass."""
+    z = prm[L.ZERO]
+    m = prm[L.MASS]
+    one = prm[L.ONE]
+    g = L.block(prm, L.GRADIENT)
+    kd = L.block(prm, L.DIFFUSION_AT)
+    xi, yi, zi = at
+    vxi, vyi, vzi = vi
+    wx, wy, wz = walls
+    gx, gy, gz = prm[L.G], prm[L.G + 1], prm[L.G + 2]
+    acc = z
+    base = np.uint64(row)
+    for k in range(np.uint64(a), np.uint64(b)):
+        e = nbr[base + k]
+        j = np.uint32(e & L.JMASK)
+        xj = pos[0, j]
+        yj = pos[1, j]
+        zj = pos[2, j] if DIM == 3 else z
+        vxj = vel[0, j]
+        vyj = vel[1, j]
+        vzj = vel[2, j] if DIM == 3 else z
+        if GHOSTS:
+            S = e >> L.JBITS
+            xj, yj, zj = mirror_point(xj, yj, zj, S, wx, wy, wz, DIM)
+            if NOSLIP:
+                vxj = -vxj
+                vyj = -vyj
+                vzj = -vzj
+            else:
+                vxj, vyj, vzj = mirror_point(vxj, vyj, vzj, S, z, z, z, DIM)
+        dx = xi - xj
+        dy = yi - yj
+        dz = zi - zj
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 > prm[L.TINY2]:
+            gr = kernels.grad(T, np.sqrt(r2), g)
+            d = -m * ((vxi - vxj) * dx + (vyi - vyj) * dy + (vzi - vzj) * dz) * gr
+            dj = d
+            if DIFF:
+                rhoj = dens[j]
+                gzij = -(gx * dx + gy * dy + gz * dz)
+                d += diffusion.pair(T, rhoi, rhoj, gzij, kd) * gr * m / rhoj
+                dj += diffusion.pair(T, rhoj, rhoi, -gzij, kd) * gr * m / rhoi
+            acc += d
+            if SCATTER:
+                drho[j] += dj
+    return acc
+
+
+def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True,
+                       summation: bool = False):
     """The density phase (and with `with_pressure` the pressure phase, fused): the kernel
     sum over the kept lists (entries beyond h add nothing; Wendland C2's at most ~1e-29, the
     rounding of q = 1), reordering the real and the ghost segments of each row (layout.py)
@@ -166,7 +224,15 @@ def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
     entries and the ghosts go eight at a time where layout.vector_density allows
     (density8_segment; vector=False: the scalar loop, for the tests). Also fills the packed
     rows (pack_row; without the pressure phase their pressure term is left to
-    build_pressure_pass)."""
+    build_pressure_pass).
+
+    With the continuity equation (density.method, ch.continuity) the rows are reordered as
+    ever, but the kernel sums are not kept: each pair adds to drho/dt instead
+    (continuity_segment), with the particles' velocities now, and each density then
+    advances by the last step's dt (prm[DT_LAST]) before its pressure is taken, so the
+    densities move with the velocities as the positions do (symplectic Euler: summed in the
+    force pass with the old velocities, the acoustic modes grew and a resting tank broke
+    up within 0.1 s). `summation`: the pass that sums the densities instead (their start)."""
     T = ch.terms
     DIM = ch.dim
     P0, P1, P2 = ch.periodic
@@ -176,13 +242,18 @@ def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
     HALF = L.half_pairs(ch)
     NC = NCOLOUR if HALF else 1
     V8 = vector and L.vector_density(ch)
+    CONT = ch.continuity and not summation
+    DIFF = CONT and ch.diffusion != "none"
+    NOSLIP = ch.noslip
+    SCAT = HALF and not CONT  # the kernel sums scattered to j (with CONT: not kept)
 
     @pjit
     def density_pass(P, ls, n, prm):
         """P: state.Particles, ls: state.Lists (their chunk plan: chunks.chunk_plan's)."""
         # (the structures' arrays taken out here: written through a field inside the
         # parallel loop, numba's parfor wrote to a copy)
-        pos, vel, rho, prs, pk = P.pos, P.vel, P.density, P.pressure, P.packed
+        pos, vel, rho, prs, pk, drho = P.pos, P.vel, P.density, P.pressure, P.packed, P.drho
+        dtl = prm[L.DT_LAST]
         nbr, off, nn, nr, ng = ls.entries, ls.start, ls.near, ls.real, ls.near_ghosts
         nl, ref = ls.length, ls.at_build
         z = prm[L.ZERO]
@@ -200,7 +271,10 @@ def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
                     if HALF and colour == 0:
                         a, b = written_range(c, NC, size, n)
                         for i in range(np.uint64(a), np.uint64(b)):
-                            rho[i] = z
+                            if CONT:
+                                drho[i] = z
+                            else:
+                                rho[i] = z
                     # unsigned: numba tests a signed index for a negative value on every
                     # access (a dozen per particle here; benchmarks/PERF_LOG.md #31)
                     for i in range(np.uint64(c * size), np.uint64(min(n, (c + 1) * size))):
@@ -214,9 +288,14 @@ def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
                                                       nbr, prm, rho)
                         else:
                             acc, m = density_segment(T, off[i], 0, min(nn[i], nr[i]), nr[i],
-                                                     False, HALF, at, (z, z, z), pos, nbr, prm,
+                                                     False, SCAT, at, (z, z, z), pos, nbr, prm,
                                                      rho, lengths, DIM, per)
                         nn[i] = m
+                        if CONT:
+                            vi = (vel[0, i], vel[1, i], vel[2, i] if DIM == 3 else z)
+                            dri = continuity_segment(T, off[i], 0, m, False, HALF, NOSLIP, DIFF,
+                                                     at, vi, rho[i], (z, z, z), pos, vel, rho,
+                                                     nbr, prm, drho, DIM)
                         if MIRROR:
                             m = 0
                             if nl[i] > nr[i]:  # most particles are far from the walls
@@ -231,15 +310,28 @@ def build_density_pass(ch: L.Choices, with_pressure: bool, vector: bool = True):
                                                             True, False, at, walls, pos, nbr,
                                                             prm, rho, lengths, DIM, per)
                                 acc += ga
+                                if CONT:
+                                    dri += continuity_segment(
+                                        T, off[i], nr[i], nr[i] + m, True, False, NOSLIP, False,
+                                        at, vi, rho[i], walls, pos, vel, rho, nbr, prm, drho,
+                                        DIM)
                             ng[i] = m
-                        if HALF:
+                        if CONT:
+                            if HALF:
+                                drho[i] += dri
+                            else:
+                                drho[i] = dri
+                        elif HALF:
                             rho[i] += acc + w0
                         else:
                             rho[i] = acc + w0
                 if colour == NC - 1:  # the chunks whose sums are now complete (chunk_tasks)
                     a, b = finished_range(t, NC, size, nchunk, n)
                     for i in range(np.uint64(a), np.uint64(b)):
-                        r = mc * rho[i]
+                        if CONT:  # (all of i's pairs are summed: no row reads rho[i] now)
+                            r = rho[i] + drho[i] * dtl
+                        else:
+                            r = mc * rho[i]
                         rho[i] = r
                         ri = prm[L.ONE] / r
                         term = z

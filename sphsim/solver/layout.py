@@ -37,6 +37,7 @@ import numpy as np
 
 from ..jit import inline, jit
 from ..physics import kernels
+from ..physics.diffusion import DIFFUSION
 from ..physics.eos import EOS
 from ..physics.kernels import GRADIENTS, KERNELS
 from ..physics.viscosity import ARTIFICIAL, VISCOSITIES
@@ -53,9 +54,10 @@ HC, HC2, SKIN2 = 13, 14, 15  # list cutoff (1 + skin) h, its square, (skin h / 2
 REST, DELTA = 16, 17  # wall restitution, the wall's clearance (1e-3 spacing)
 VMAX2, RHOMAX = 18, 19  # the watch's limits: (max_speed c)^2, max_density_ratio rho0
 DLO, DHI, G = 20, 23, 26  # three each: the domain's low and high corners, gravity
+DT_LAST = 29  # the last step's dt (s): the continuity equation's density update (density.py)
 BLOCK = 8  # numbers of each term's block
-KERNEL, GRADIENT, EOS_AT, VISCOSITY, ARTIFICIAL_AT = 32, 40, 48, 56, 64  # the terms' blocks
-NPRM = 72
+KERNEL, GRADIENT, EOS_AT, VISCOSITY, ARTIFICIAL_AT, DIFFUSION_AT = 32, 40, 48, 56, 64, 72
+NPRM = 80  # (the terms' blocks above, BLOCK numbers each)
 
 REACH = 1  # cells are at least h / REACH wide, stencils span 2 REACH + 1 cells (1 measured fastest)
 JBITS = 28
@@ -103,6 +105,8 @@ class Choices(NamedTuple):
     noslip: bool
     periodic: tuple  # 3 bools (padded)
     obstacles: bool
+    continuity: bool = False  # density.method = "continuity": drho/dt integrated
+    diffusion: str = "none"  # physics.diffusion.DIFFUSION
 
     @property
     def terms(self) -> str:
@@ -110,7 +114,7 @@ class Choices(NamedTuple):
         return (f"kernel={self.kernel} gradient={self.gradient} "
                 f"viscous_gradient={'spiky' if self.gradient == 'spiky_paper' else self.gradient} "
                 f"eos={self.eos} pressure={self.pressure} viscosity={self.viscosity} "
-                f"artificial={self.artificial}")
+                f"artificial={self.artificial} diffusion={self.diffusion}")
 
 
 def half_pairs(ch: "Choices") -> bool:
@@ -126,7 +130,8 @@ def vector_density(ch: "Choices") -> bool:
     the neighbours' positions from the packed rows: the update pass and the list build's
     reorder then keep the packed rows' position slots equal to the positions
     (Stepper.moved)."""
-    return ch.dim == 3 and half_pairs(ch) and KERNELS[ch.kernel].vector
+    return (ch.dim == 3 and half_pairs(ch) and KERNELS[ch.kernel].vector and
+            not ch.continuity)  # (the blocks do not sum drho/dt)
 
 
 def choices_from_scene(sc: Scene) -> Choices:
@@ -145,6 +150,8 @@ def choices_from_scene(sc: Scene) -> Choices:
         noslip=sc["domain.slip"] == "no",
         periodic=per,
         obstacles=bool(sc.obstacles),
+        continuity=sc["density.method"] == "continuity",
+        diffusion=sc["density.diffusion"],
     )
 
 
@@ -194,6 +201,10 @@ def param_vector(sc: Scene, dtype) -> np.ndarray:
                                                                sc["viscosity.epsilon"], nu))
     _fill(prm, ARTIFICIAL_AT, ARTIFICIAL[ch.artificial].constants(h, cs, sc["viscosity.alpha"],
                                                                   sc["viscosity.beta"]))
+    gamma, b = (sc["eos.gamma"], rho0 * cs * cs / sc["eos.gamma"]) if ch.eos == "tait" else (
+        1.0, rho0 * k)
+    _fill(prm, DIFFUSION_AT, DIFFUSION[ch.diffusion].constants(h, cs, sc["density.delta"], rho0,
+                                                               b, 1.0 / gamma))
     prm[DLO:DLO + dim] = sc["domain.lo"]
     prm[DHI:DHI + dim] = sc["domain.hi"]
     prm[G:G + dim] = sc["gravity.g"]

@@ -347,6 +347,7 @@ class Simulation:
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
         s.stale = True
         s.moved2 = math.inf
+        s.summed = False  # (continuity: the densities start again from their kernel sum)
         if self.probes is not None:
             self.probes.restart(self.time)
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])

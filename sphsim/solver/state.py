@@ -24,6 +24,9 @@ class Particles(NamedTuple):
     # line in float32 3D): position, velocity, pressure term, 1/rho[, rho] (density.pack_row)
     packed: np.ndarray
     flags: np.ndarray  # (capacity,) uint8: the watch's code (integrator.WATCH_CAUSES)
+    # (capacity,) kg/m^dim/s: drho/dt of density.method = "continuity" (the force pass's);
+    # the density pass's kernel sums there before it (size 1 with summed densities)
+    drho: np.ndarray
 
 
 class Lists(NamedTuple):

@@ -66,7 +66,10 @@ class Stepper:
             pos=np.zeros((dim, cap), dt), vel=np.zeros((dim, cap), dt),
             acc=np.zeros((cap, L.acc_width(dim)), dt), density=np.zeros(cap, dt),
             pressure=np.zeros(cap, dt), packed=np.zeros((cap, L.PACK), dt),
-            flags=np.zeros(cap, np.uint8))
+            flags=np.zeros(cap, np.uint8), drho=np.zeros(cap if ch.continuity else 1, dt))
+        # with the continuity equation the density is state: set by a summation once
+        # (start, resume, emitted particles), then integrated
+        self.summed = False
         self.pos[:, :n], self.vel[:, :n] = pos, vel
         # the rows are packed chunk by chunk, the chunks' room planned from the counts of
         # the last build (need, search.plan_regions): the list follows the mean row, not the
@@ -169,6 +172,9 @@ class Stepper:
             self.prepare()
         st = Step(None)
         self.build_lists()
+        # with the continuity equation: the densities from the kernel sum once, then as
+        # integrated, without a step's advance (the next step's starts from this state)
+        self.prm[L.DT_LAST] = 0.0
         for name, run in self._units:
             if name in ("density", "pressure"):
                 run(self, st)
@@ -343,6 +349,7 @@ class Stepper:
         self.pos[:, s] = pos[:, :k]
         self.vel[:, s] = vel[:, :k]
         self.ids[s] = np.arange(first_id, first_id + k)
+        self.rho[s] = self.prm[L.RHO0]  # (the continuity equation's start for them)
         self.need[s] = self.need_hint
         self.n += k
         if k:

@@ -2,7 +2,9 @@
 phases, the passes that compute them, and its time step, bound to the speed of sound.
 
 A step: the neighbour lists (rebuilt only when they may miss a pair), the summed density
-and the pressure of the equation of state, the pair forces (pressure, artificial and
+(or, with density.method = "continuity", the density integrated from drho/dt, which the
+force pass sums with the pair forces, with the density diffusion chosen) and the pressure
+of the equation of state, the pair forces (pressure, artificial and
 physical viscosity) and gravity, then symplectic Euler, walls and the watch. The
 production step fuses them into four passes (lists, density, forces, update); the phased
 step runs each phase alone (`sphsim bench`'s breakdown).
@@ -38,6 +40,8 @@ class WCSPH(Scheme):
         viscous = ch.viscosity != "none" or ch.artificial != "none"
         passes = {"search": search.build_search_pass(ch),
                   "density": density.build_density_pass(ch, with_pressure=not phased)}
+        if ch.continuity:  # the densities' start: a kernel sum, once
+            passes["density_sum"] = density.build_density_pass(ch, True, summation=True)
         if phased:
             passes["pressure"] = density.build_pressure_pass(ch)
             passes["pressure_force"] = forces.build_force_pass(ch, True, False, False)
@@ -80,6 +84,10 @@ def lists(s, st: Step) -> None:
 
 
 def density_and_pressure(s, st: Step) -> None:
+    if s.ch.continuity and not s.summed:  # (the integrated densities' start)
+        s.passes["density_sum"](s.particles, s.lists, s.n, s.prm)
+        s.summed = True
+        return
     s.passes["density"](s.particles, s.lists, s.n, s.prm)
 
 
@@ -112,10 +120,12 @@ def gravity(s, st: Step) -> None:
 def update_walls_watch(s, st: Step) -> None:
     st.nbad = s.note_motion(s.passes["update"](s.particles, s.lists.at_build, s.n,
                                                s.dtype.type(st.dt), s.prm, s.obst, s.upart))
+    s.prm[L.DT_LAST] = st.dt  # (the continuity equation's next density update)
 
 
 def kick_drift(s, st: Step) -> None:
     s.passes["kick_drift"](s.particles, s.n, s.dtype.type(st.dt))
+    s.prm[L.DT_LAST] = st.dt
 
 
 def walls(s, st: Step) -> None:
