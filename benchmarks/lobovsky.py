@@ -4,7 +4,7 @@ mean over T = 3.2-3.55 (sphsim.bench.metrics.impact_metrics) at each spacing giv
 plot of sensors 1, 3 and 4, simulated against measured.
 
     python benchmarks/lobovsky.py [--spacing 0.01 0.005] [--plot docs/img/lobovsky2d.png]
-        [--duration 0.65] [--keep DIR]
+        [--duration 0.65] [--keep DIR] [--set TABLE.KEY=VALUE ...] [--replot]
 """
 
 from __future__ import annotations
@@ -28,28 +28,30 @@ DATA = ROOT.parent / "shared" / "reference" / "validation" / "lobovsky2014_H300_
 H, G, RHO = 0.3, 9.81, 1000.0
 
 
-def simulate(spacing: float, duration: float, out: Path) -> dict:
-    """Run the scene at a spacing; returns sensor -> (T, p / (rho g H)), and wall_s."""
+def simulate(spacing: float, duration: float, out: Path, overrides=(), replot=False) -> dict:
+    """Run the scene at a spacing (replot: read the file an earlier run left); returns
+    sensor -> (T, p / (rho g H)), and wall_s, particles, steps."""
     from sphsim.io.writer import Writer
     from sphsim.scene.loader import load_scene
     from sphsim.solver.simulation import Simulation
 
-    sc = load_scene(ROOT / "configs" / "lobovsky2d.toml",
-                    [f"fluid.spacing={spacing}", f"time.duration={duration}"])
-    sim = Simulation(sc)
-    w = Writer.create(out, sim, overwrite=True)
-    t0 = time.perf_counter()
-    sim.run(w)
-    wall = time.perf_counter() - t0
-    w.close("complete", "", sim)
+    wall = math.nan
+    if not replot:
+        sc = load_scene(ROOT / "configs" / "lobovsky2d.toml",
+                        [f"fluid.spacing={spacing}", f"time.duration={duration}", *overrides])
+        sim = Simulation(sc)
+        w = Writer.create(out, sim, overwrite=True)
+        t0 = time.perf_counter()
+        sim.run(w)
+        wall = time.perf_counter() - t0
+        w.close("complete", "", sim)
     with open_run(out) as run:
         pr = run.probes()
+        steps, n = int(run.steps[-1]), int(run.counts[-1])
     T = pr["time"] * math.sqrt(G / H)
     res = {int(k[1:]): (T, it["data"] / (RHO * G * H)) for k, it in pr["items"].items()
            if k.startswith("s")}
-    res["wall_s"] = wall
-    res["particles"] = sim.n
-    res["steps"] = sim.steps
+    res.update(wall_s=wall, particles=n, steps=steps)
     return res
 
 
@@ -59,6 +61,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=0.65, help="s (T = 3.6 at 0.65 s)")
     ap.add_argument("--plot", type=Path)
     ap.add_argument("--keep", type=Path, default=Path("/tmp"), help="folder for the runs' files")
+    ap.add_argument("--replot", action="store_true",
+                    help="read the runs' files in --keep instead of running them")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="TABLE.KEY=VALUE", help="a scene override for every run")
     a = ap.parse_args()
     exp = lobovsky_sensors(DATA)
     m = impact_metrics(*exp[1])
@@ -67,7 +73,7 @@ def main() -> None:
           f"mean T 3.2-3.55 {m['mean']:.3f} (p / rho g H)")
     runs = {}
     for s in a.spacing:
-        r = simulate(s, a.duration, a.keep / f"lobovsky2d_{s:g}.h5")
+        r = simulate(s, a.duration, a.keep / f"lobovsky2d_{s:g}.h5", a.overrides, a.replot)
         runs[s] = r
         q = impact_metrics(*r[1])
         print(f"spacing {s:g} m ({r['particles']} particles, {r['steps']} steps, "
@@ -93,7 +99,8 @@ def main() -> None:
         axes[0].legend(fontsize=8)
         axes[-1].set_xlabel("T = t sqrt(g / H)")
         axes[-1].set_xlim(0, a.duration * math.sqrt(G / H))
-        fig.suptitle("Lobovsky 2014 dam break, H = 300 mm, 2D: downstream wall pressure", fontsize=10)
+        fig.suptitle("Lobovsky 2014 dam break, H = 300 mm, 2D: downstream wall pressure"
+                     + (f"\n{', '.join(a.overrides)}" if a.overrides else ""), fontsize=9)
         fig.tight_layout()
         fig.savefig(a.plot, dpi=110)
         print(f"wrote {a.plot}")

@@ -3,10 +3,10 @@ downstream wall (3 mm up) against the measured pressure (docs/validation.md).
 
 Targets (issue 20): impact time within 3 % of the measured, first peak within 30 %, mean
 over T = 3.2-3.55 within 15 %, at a resolution that runs in minutes here (spacing 5 mm,
-7,200 particles: 14,000 steps, about 1.5 min on the shared 2-core host). The impact time
-is met (+0.7 %); the peak and the mean are not (measured +372 % and +66 %: the summed-
-density WCSPH pressure rings acoustically, without the density diffusion of the issue's
-second part), so those two are strict expected failures until they are.
+7,200 particles: 14,000 steps, about 4 min on the shared 2-core host). With the scene's
+continuity equation and Fourtakas's diffusion the impact time (-1.2 %) and the mean (-5 %)
+are met; the first peak is not (+720 %: spikes one or two samples wide at the impact,
+docs/validation.md), a strict expected failure until it is.
 """
 
 from __future__ import annotations
@@ -47,17 +47,14 @@ def test_sensor_1_impact_time(sensor1):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known: the first peak is 4-5x the measured (+372 % "
-                   "at 5 mm): acoustic ringing of summed-density WCSPH; density diffusion "
-                   "(issue 20) is the cure, not done yet")
+@pytest.mark.xfail(strict=True, reason="known: the first peak is 8x the measured (+720 % at "
+                   "5 mm): spikes one or two samples wide at the impact (docs/validation.md)")
 def test_sensor_1_first_peak(sensor1):
     exp, got = sensor1
     assert abs(got["peak"] / exp["peak"] - 1) < 0.30, (got, exp)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known: the mean over T = 3.2-3.55 is +66 % at 5 mm "
-                   "(docs/validation.md)")
 def test_sensor_1_mean_after_impact(sensor1):
     exp, got = sensor1
     assert abs(got["mean"] / exp["mean"] - 1) < 0.15, (got, exp)
