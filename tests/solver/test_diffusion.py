@@ -75,3 +75,31 @@ def test_bad_density_tables_are_refused(extra, message):
     with pytest.raises(SceneError) as e:
         parse_scene(toml_text(t), "bad.toml")
     assert message in str(e.value), str(e.value)
+
+
+def test_the_densities_do_not_depend_on_the_thread_count():
+    """A collapsing column with Fourtakas's diffusion, 300 steps on one thread and on two:
+    the same densities and positions bit for bit (the diffusion reads the neighbours'
+    densities while the pass advances them chunk by chunk, chunks.py)."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one thread only")
+    t = tank("fourtakas", time={"duration": 1.0})
+    t["block"] = [{"lo": [0.0, 0.0], "hi": [0.2, H]}]
+    t.pop("probe")
+    out = []
+    threads = numba.get_num_threads()
+    try:
+        for k in (1, 2):
+            numba.set_num_threads(k)
+            sim = Simulation(parse_scene(toml_text(t), "collapse.toml"))
+            sim.run(max_steps=300)
+            order = np.argsort(sim.field("id"))
+            out.append((np.array(sim.field("density"))[order],
+                        np.array(sim.field("position"))[order]))
+    finally:
+        numba.set_num_threads(threads)
+    assert np.array_equal(out[0][0], out[1][0])
+    assert np.array_equal(out[0][1], out[1][1])
+    assert out[0][0].std() > 0  # (the column moves: the densities differ)
