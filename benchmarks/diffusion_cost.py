@@ -12,63 +12,37 @@ and their ratios to the summed density are printed.
 
 from __future__ import annotations
 
-import argparse
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from sphsim.scene.loader import load_scene  # noqa: E402
 from sphsim.solver.simulation import Simulation  # noqa: E402
+from side_by_side import arguments, interleave, report  # noqa: E402
 
-CASES = {"summation": [], "continuity": ["density.method=continuity"],
+CASES = {"summation": ["density.method=summation", "density.diffusion=none"],
+         "continuity": ["density.method=continuity", "density.diffusion=none"],
          "molteni": ["density.method=continuity", "density.diffusion=molteni"],
          "fourtakas": ["density.method=continuity", "density.diffusion=fourtakas"]}
 
 
-def timed(sim, steps: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        sim.advance()
-    return 1000 * (time.perf_counter() - t0) / steps
-
-
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--spacing", type=float, default=0.005)
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--warmup", type=int, default=2000)
-    ap.add_argument("--threads", type=int)
-    a = ap.parse_args()
-    if a.threads:
-        import numba
-
-        numba.set_num_threads(a.threads)
+    a = arguments(__doc__, steps=300, warmup=2000, spacing=(float, 0.005))
     sims = {}
     for name, ov in CASES.items():
         sc = load_scene(ROOT / "configs" / "lobovsky2d.toml", [f"fluid.spacing={a.spacing}"] + ov)
         sc.probes.clear()
         sc.gauges.clear()
         sc.forces.clear()
-        sims[name] = sim = Simulation(sc)
-        sim.stepper.neighbour_pass()
-        timed(sim, a.warmup)
-    rec = {k: [] for k in sims}
-    for _ in range(a.rounds):
-        for k, sim in sims.items():
-            rec[k].append(timed(sim, a.steps))
-    base = statistics.median(rec["summation"])
+        sims[name] = Simulation(sc)
+    rec = interleave(sims, a)
     print(f"Lobovsky 2D, spacing {a.spacing:g} m, {sims['summation'].n} particles; load "
           f"{os.getloadavg()[0]:.2f}; {a.rounds} rounds of {a.steps} steps after {a.warmup}")
-    for k, v in rec.items():
-        med = statistics.median(v)
-        print(f"  {k:10s}: median {med:.3f} ms/step ({med / base:.3f}x); rounds "
-              + " ".join(f"{x:.3f}" for x in v))
+    report(rec, "summation")
 
 
 if __name__ == "__main__":

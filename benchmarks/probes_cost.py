@@ -12,16 +12,17 @@ costly use) and at 100 Hz.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, os.path.dirname(__file__))
 
 from sphsim.scene.loader import builtin_scene_text, parse_scene  # noqa: E402
 from sphsim.solver.simulation import Simulation  # noqa: E402
+from side_by_side import arguments, interleave, report  # noqa: E402
 
 PROBES = """
 [probes]
@@ -54,35 +55,13 @@ hi = [12.0, 2.0, 3.0]
 """
 
 
-def timed(sim, steps: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        sim.advance()
-    return 1000 * (time.perf_counter() - t0) / steps
-
-
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--warmup", type=int, default=300)
-    ap.add_argument("--threads", type=int)
-    a = ap.parse_args()
-    if a.threads:
-        import numba
-
-        numba.set_num_threads(a.threads)
+    a = arguments(__doc__, steps=200, warmup=300)
     text = builtin_scene_text()
     cases = {"none": text, "every step": text + PROBES.format(rate=0.0),
              "100 Hz": text + PROBES.format(rate=100.0)}
     sims = {k: Simulation(parse_scene(t, f"<dambreak, probes: {k}>")) for k, t in cases.items()}
-    for sim in sims.values():
-        sim.stepper.neighbour_pass()
-        timed(sim, a.warmup)
-    rec = {k: [] for k in sims}
-    for _ in range(a.rounds):
-        for k, sim in sims.items():
-            rec[k].append(timed(sim, a.steps))
+    rec = interleave(sims, a)
     # the sampling alone, on the same state (the pass and the values from its sums)
     sim = sims["every step"]
     one = []
@@ -91,16 +70,12 @@ def main() -> None:
         sim.probes.sample(sim.stepper, sim.time, sim.steps)
         one.append(1000 * (time.perf_counter() - t0))
     sim.probes.take()
-    base = statistics.median(rec["none"])
     n = sims["none"].n
     pts = len(sims["every step"].probes.points)
     print(f"dam break, {n} particles, {pts} sample points; load {os.getloadavg()[0]:.2f}; "
           f"{a.rounds} rounds of {a.steps} steps after {a.warmup}")
-    print(f"  one sample alone     : median {statistics.median(one):.3f} ms")
-    for k, v in rec.items():
-        med = statistics.median(v)
-        print(f"  probes {k:10s}: median {med:.3f} ms/step ({med / base:.3f}x); rounds "
-              + " ".join(f"{x:.3f}" for x in v))
+    print(f"  one sample alone: median {statistics.median(one):.3f} ms")
+    report(rec, "none")
 
 
 if __name__ == "__main__":
