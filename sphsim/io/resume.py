@@ -45,7 +45,7 @@ def resume(path, sim) -> Writer:
             raise InputError(f"--resume {p}: the file holds no checkpoint yet (the run was "
                              "stopped before its first frame); start it again")
         g = f[f"checkpoint/slot{cur}"]
-        st = dict(pos=g["pos"][...], vel=g["vel"][...], ids=g["ids"][...], meta=g["meta"][...])
+        st = {name: g[name][...] for name in ("pos", "vel", "ids", "meta", "rho") if name in g}
         if st["pos"].dtype != sim.dtype:
             raise InputError(f"--resume {p}: the run used {st['pos'].dtype} but the scene asks "
                              f"for {sim.dtype}; give the same scene")

@@ -27,6 +27,9 @@ from ..errors import InputError, OutputError
 from .xdmf import write_xdmf
 
 STATUS_BYTES = 1024
+# a checkpoint slot's datasets (Simulation.get_state; rho only with density.method =
+# "continuity": the densities and the last step's dt, which the next step's densities take)
+CHECKPOINT = ("pos", "vel", "ids", "meta", "rho")
 FORMAT_VERSION = 1
 
 
@@ -138,7 +141,8 @@ class Writer:
         self._frames = {name: f[f"frames/{name}"] for name in
                         ("time", "step", "wall", "offset", "count")}
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
-                        for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)]
+                        for name in CHECKPOINT if name in f[f"checkpoint/slot{slot}"]}
+                       for slot in (0, 1)]
         self._current = f["checkpoint/current"]
         # fields stored with shuffle + gzip get their whole chunks compressed here, in
         # threads, and written as they are (the same bytes HDF5's filters would store)
@@ -202,6 +206,8 @@ class Writer:
             g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
+            if "rho" in sim.get_state():  # the continuity equation's densities are state
+                g.create_dataset("rho", shape=(0,), maxshape=(None,), dtype=sdt, chunks=(65536,))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
         if getattr(sim, "probes", None) is not None:
             create_probes(f, sim.probes, sc["fluid.spacing"])

@@ -219,7 +219,7 @@ class Sampler:
             pts3[:, :dim] = np.concatenate(pts)
         self.points = pts3
         self.sums = np.zeros((k, NSUM))
-        self.next_time = 0.0
+        self.next_slot = 0  # the next sample is the first at or after next_slot / rate
         self.times: list[float] = []
         self.steps: list[int] = []
         self.values: dict[str, list] = {it["name"]: [] for it in self.items}
@@ -228,8 +228,13 @@ class Sampler:
     def __len__(self) -> int:
         return len(self.items)
 
+    def slot(self, t: float) -> int:
+        """The last 1 / rate that scene time t has reached (a run's clock is a sum of steps:
+        it lands on a frame time to within round-off, on either side)."""
+        return math.floor(t * self.rate + 1e-9)
+
     def due(self, t: float) -> bool:
-        return t >= self.next_time * (1 - 1e-12) or self.rate <= 0
+        return self.rate <= 0 or self.slot(t) >= self.next_slot
 
     def sample(self, stepper, t: float, step: int) -> None:
         """Take one sample of every item from the stepper's state at scene time t."""
@@ -241,7 +246,7 @@ class Sampler:
         for it in self.items:
             self.values[it["name"]].append(self.value(it, self.sums[it["rows"]]))
         if self.rate > 0:
-            self.next_time = (math.floor(t * self.rate * (1 + 1e-12)) + 1) / self.rate
+            self.next_slot = self.slot(t) + 1
 
     def value(self, it: dict, sums: np.ndarray):
         """An item's value from its points' sums."""
@@ -289,4 +294,4 @@ class Sampler:
     def restart(self, t: float) -> None:
         """After a resume at scene time t: the next sample is the first after t."""
         self.take()
-        self.next_time = (math.floor(t * self.rate * (1 + 1e-12)) + 1) / self.rate if self.rate > 0 else 0.0
+        self.next_slot = self.slot(t) + 1 if self.rate > 0 else 0

@@ -336,8 +336,11 @@ class Simulation:
         meta = [self.time, self.steps, n, self.frames, self.next_frame, self.next_id]
         for e in self.emitters:
             meta += e.get_state()
-        return dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
-                    meta=np.array(meta, np.float64))
+        st = dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
+                  meta=np.array(meta, np.float64))
+        if self.choices.continuity:  # the densities, then the dt their next advance takes
+            st["rho"] = np.append(s.rho[:n], s.prm[L.DT_LAST]).astype(s.dtype)
+        return st
 
     def set_state(self, st: dict) -> None:
         s = self.stepper
@@ -347,14 +350,18 @@ class Simulation:
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
         s.stale = True
         s.moved2 = math.inf
-        s.summed = False  # (continuity: the densities start again from their kernel sum)
-        if self.probes is not None:
-            self.probes.restart(self.time)
+        s.summed = False  # (continuity: the densities start again from their kernel sum ...)
+        if self.choices.continuity and "rho" in st and len(st["rho"]) == n + 1:
+            s.rho[:n] = st["rho"][:n]  # (... unless the checkpoint holds them)
+            s.prm[L.DT_LAST] = st["rho"][n]
+            s.summed = True
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
         self._energy = None  # the energy watch takes its reference anew
         for k, e in enumerate(self.emitters):
             e.set_state(meta[6 + 2 * k: 8 + 2 * k])
+        if self.probes is not None:  # the next sample: the first after the checkpoint's time
+            self.probes.restart(self.time)
 
     def phase_times(self) -> dict:
         return dict(self.stepper.phase_time, output=self.wall_output)

@@ -103,3 +103,27 @@ def test_the_densities_do_not_depend_on_the_thread_count():
     assert np.array_equal(out[0][0], out[1][0])
     assert np.array_equal(out[0][1], out[1][1])
     assert out[0][0].std() > 0  # (the column moves: the densities differ)
+
+
+def test_a_resumed_continuity_run_equals_the_run_straight_through(tmp_path, cli):
+    """The densities are state with the continuity equation: the checkpoint holds them, so
+    a run stopped and resumed writes the same frames and probes as one straight through."""
+    from sphsim.io.reader import open_run
+
+    t = tank("fourtakas", time={"duration": 0.03}, output={"interval": 0.01})
+    t["block"] = [{"lo": [0.0, 0.0], "hi": [0.2, H]}]
+    scene = tmp_path / "s.toml"
+    scene.write_text(toml_text(t))
+    full, part = tmp_path / "full.h5", tmp_path / "part.h5"
+    assert cli("run", scene, "--out", full, "-q").exit_code == 0
+    assert cli("run", scene, "--out", part, "-q", "--max-steps", "150").exit_code == 0
+    res = cli("run", scene, "--resume", part, "-q")
+    assert res.exit_code == 0, res.output
+    with open_run(full) as a, open_run(part) as b:
+        assert a.n_frames == b.n_frames == 4
+        for k in range(a.n_frames):
+            fa, fb = a.frame(k, ("position", "density")), b.frame(k, ("position", "density"))
+            assert np.array_equal(fa["density"], fb["density"]), k
+            assert np.array_equal(fa["position"], fb["position"]), k
+        pa, pb = a.probes(), b.probes()
+    np.testing.assert_array_equal(pa["items"]["floor"]["data"], pb["items"]["floor"]["data"])

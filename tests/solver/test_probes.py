@@ -207,7 +207,8 @@ def test_resume_keeps_the_samples_up_to_its_checkpoint(tmp_path, cli):
     scene.write_text(toml_text(t))
     full, part = tmp_path / "full.h5", tmp_path / "part.h5"
     assert cli("run", scene, "--out", full, "-q").exit_code == 0
-    assert cli("run", scene, "--out", part, "-q", "--max-steps", "90").exit_code == 0
+    # stopped past the first frame after t = 0 (step 97), so it resumes from t = 0.01
+    assert cli("run", scene, "--out", part, "-q", "--max-steps", "150").exit_code == 0
     res = cli("run", scene, "--resume", part, "-q")
     assert res.exit_code == 0, res.output
     with open_run(full) as a, open_run(part) as b:
