@@ -250,3 +250,16 @@ def status_of(path) -> dict:
 def sphsim_command() -> list[str]:
     """argv prefix that runs the sphsim command line in a fresh process."""
     return [sys.executable, "-m", "sphsim"]
+
+
+def straight_and_resumed(cli, tables: dict, folder, steps: int):
+    """The scene `tables` run to its end (full.h5) and run for `steps` steps, then resumed
+    to its end (part.h5), with `sphsim run`; returns the two paths."""
+    scene = folder / "s.toml"
+    scene.write_text(toml_text(tables))
+    full, part = folder / "full.h5", folder / "part.h5"
+    assert cli("run", scene, "--out", full, "-q").exit_code == 0
+    assert cli("run", scene, "--out", part, "-q", "--max-steps", str(steps)).exit_code == 0
+    res = cli("run", scene, "--resume", part, "-q")
+    assert res.exit_code == 0, res.output
+    return full, part

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import toml_text
+from conftest import straight_and_resumed, toml_text
 from sphsim.errors import SceneError
 from sphsim.scene.loader import parse_scene
 from sphsim.solver.simulation import Simulation
@@ -112,13 +112,7 @@ def test_a_resumed_continuity_run_equals_the_run_straight_through(tmp_path, cli)
 
     t = tank("fourtakas", time={"duration": 0.03}, output={"interval": 0.01})
     t["block"] = [{"lo": [0.0, 0.0], "hi": [0.2, H]}]
-    scene = tmp_path / "s.toml"
-    scene.write_text(toml_text(t))
-    full, part = tmp_path / "full.h5", tmp_path / "part.h5"
-    assert cli("run", scene, "--out", full, "-q").exit_code == 0
-    assert cli("run", scene, "--out", part, "-q", "--max-steps", "150").exit_code == 0
-    res = cli("run", scene, "--resume", part, "-q")
-    assert res.exit_code == 0, res.output
+    full, part = straight_and_resumed(cli, t, tmp_path, 150)
     with open_run(full) as a, open_run(part) as b:
         assert a.n_frames == b.n_frames == 4
         for k in range(a.n_frames):

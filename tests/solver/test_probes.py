@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import toml_text
+from conftest import straight_and_resumed, toml_text
 from sphsim.errors import SceneError
 from sphsim.io.reader import open_run
 from sphsim.scene.loader import parse_scene
@@ -203,14 +203,8 @@ def test_resume_keeps_the_samples_up_to_its_checkpoint(tmp_path, cli):
     order, and the same samples as the run straight through (the state is bit for bit)."""
     t = tank(**PROBES)
     t["time"] = {"duration": 0.02}  # (no settling: the probes move)
-    scene = tmp_path / "s.toml"
-    scene.write_text(toml_text(t))
-    full, part = tmp_path / "full.h5", tmp_path / "part.h5"
-    assert cli("run", scene, "--out", full, "-q").exit_code == 0
     # stopped past the first frame after t = 0 (step 97), so it resumes from t = 0.01
-    assert cli("run", scene, "--out", part, "-q", "--max-steps", "150").exit_code == 0
-    res = cli("run", scene, "--resume", part, "-q")
-    assert res.exit_code == 0, res.output
+    full, part = straight_and_resumed(cli, t, tmp_path, 150)
     with open_run(full) as a, open_run(part) as b:
         pa, pb = a.probes(), b.probes()
     assert np.all(np.diff(pb["time"]) > 0)
