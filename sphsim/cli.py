@@ -166,15 +166,17 @@ class LazyGroup(click.Group):
     LAZY = {"render": ("sphsim.viz.render", "render_command"),
             "export": ("sphsim.viz.export", "export_command"),
             "bench": ("sphsim.bench.speed", "bench_command"),
-            "sweep": ("sphsim.sweep.command", "sweep_command")}
+            "sweep": ("sphsim.sweep.command", "sweep_command"),
+            "probes": ("sphsim.viz.probes", "probes_command")}
     # their lines in `sphsim --help`, so that listing them imports none of them (the bench
     # module imports numba: `sphsim --help` took 1.3 s)
     SHORT = {"render": "Render a run to a movie, PNG frames, or a still image.",
              "export": "Export a run to VTK files (one per frame) and a ParaView .pvd.",
              "bench": "Time the solver against particle count; --accuracy for the trade.",
-             "sweep": "Run a parameter study (a sweep file) on a Dask cluster."}
+             "sweep": "Run a parameter study (a sweep file) on a Dask cluster.",
+             "probes": "A run's probes, gauges and wall forces: a table, --csv, --plot."}
     # what each needs beyond the core install (pyproject's extras)
-    EXTRAS = {"render": "render", "export": "render"}
+    EXTRAS = {"render": "render", "export": "render", "probes": "plot"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))

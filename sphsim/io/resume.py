@@ -119,7 +119,7 @@ def _reopen(p: Path, sim, lock: FileLock, state: str, params: dict, resolved: di
             raise InputError(f"--resume {p}: the file holds no checkpoint yet (the run was "
                              "stopped before its first frame); start it again")
         g = f[f"checkpoint/slot{cur}"]
-        st = dict(pos=g["pos"][...], vel=g["vel"][...], ids=g["ids"][...], meta=g["meta"][...])
+        st = {name: g[name][...] for name in ("pos", "vel", "ids", "meta", "rho") if name in g}
         if st["pos"].dtype != sim.dtype:
             raise InputError(f"--resume {p}: the run used {st['pos'].dtype} but the scene asks "
                              f"for {sim.dtype}; give the same scene")
@@ -137,6 +137,11 @@ def _reopen(p: Path, sim, lock: FileLock, state: str, params: dict, resolved: di
         for name in fields:
             ds = f[f"particles/{name}"]
             ds.resize((rows,) + ds.shape[1:])
+        if "probes" in f:  # samples after the checkpoint will be taken again
+            g = f["probes"]
+            keep = int((g["time"][...] <= sim.time * (1 + 1e-12)).sum())
+            for name in g:
+                g[name].resize((keep,) + g[name].shape[1:])
         prec = f.attrs["precision"]
         _record(f, sim, params, resolved)
     except (KeyError, OSError, ValueError) as e:

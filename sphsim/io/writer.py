@@ -35,6 +35,9 @@ LIBVER = ("v110", "v114")
 STATUS_BYTES = 1024
 HISTORY_BYTES = 4096  # /history: JSON list of the resumes (time, step, changed parameters)
 SIDECAR_EVERY = 5.0  # s of wall time between sidecar rewrites during a run
+# a checkpoint slot's datasets (Simulation.get_state; rho only with density.method =
+# "continuity": the densities and the last step's dt, which the next step's densities take)
+CHECKPOINT = ("pos", "vel", "ids", "meta", "rho")
 FORMAT_VERSION = 1
 
 
@@ -164,7 +167,8 @@ class Writer:
         self._frames = {name: f[f"frames/{name}"] for name in
                         ("time", "step", "wall", "offset", "count")}
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
-                        for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)]
+                        for name in CHECKPOINT if name in f[f"checkpoint/slot{slot}"]}
+                       for slot in (0, 1)]
         self._current = f["checkpoint/current"]
         # fields stored with shuffle + gzip get their whole chunks compressed here, in
         # threads, and written as they are (the same bytes HDF5's filters would store)
@@ -270,7 +274,11 @@ class Writer:
             g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, rows))
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(rows,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
+            if "rho" in sim.get_state():  # the continuity equation's densities are state
+                g.create_dataset("rho", shape=(0,), maxshape=(None,), dtype=sdt, chunks=(rows,))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
+        if getattr(sim, "probes", None) is not None:
+            create_probes(f, sim.probes, sc["fluid.spacing"])
         return cls(f, p, list(sc["output.fields"]), sc["output.precision"])
 
     def write_sidecar(self) -> None:
@@ -322,6 +330,7 @@ class Writer:
             self._k, self._off = k + 1, off + n
             for column, val in zip(self._table, (sim.time, off, n)):
                 column.append(val)
+            self.write_probes(sim)
             if failed:
                 self.set_status("unstable", sim.unstable["message"], step=sim.steps, time=sim.time,
                                 failed_frame=k)
@@ -332,6 +341,23 @@ class Writer:
         except (OSError, ValueError, RuntimeError) as e:  # h5py: a failed flush (full disk) is a RuntimeError
             raise OutputError(f"writing {self.path} failed at frame {sim.frames} ({e}); the frames "
                               "before it are kept and readable") from None
+
+    def write_probes(self, sim) -> None:
+        """Append the probes' samples taken since the last call (each frame, and at close:
+        a stopped run keeps every sample taken)."""
+        pr = getattr(sim, "probes", None)
+        if pr is None or "probes" not in self.f:
+            return
+        times, steps, vals = pr.take()
+        if not len(times):
+            return
+        g = self.f["probes"]
+        k = g["time"].shape[0]
+        for name, data in [("time", times), ("step", steps)] + list(vals.items()):
+            ds = g[name]
+            ds.resize((k + len(data),) + ds.shape[1:])
+            ds[k:] = data
+            ds.flush()
 
     def _checkpoint(self, sim) -> None:
         cd = self._current
@@ -364,6 +390,8 @@ class Writer:
         if self.f is None:
             return
         try:
+            if sim is not None:
+                self.write_probes(sim)
             if state is not None:
                 self.set_status(state, message, step=sim.steps if sim else -1,
                                 time=sim.time if sim else -1.0,
@@ -399,6 +427,24 @@ class Writer:
             return int(json.loads(self.f["status"][()].decode().strip())["failed_frame"])
         except (ValueError, KeyError):
             return -1
+
+
+def create_probes(f: h5py.File, probes, spacing: float) -> None:
+    """The /probes group (docs/output-format.md): time and step of each sample, and a
+    dataset per probe, gauge and force with its kind, unit and positions as attributes."""
+    g = f.create_group("probes")
+    g.attrs.update(rate=probes.rate, unit_rate="1/s", spacing=spacing,
+                   note="points within half a spacing of a wall sample half a spacing into "
+                        "the fluid (sampled_at); Shepard-normalised kernel averages")
+    g.create_dataset("time", shape=(0,), maxshape=(None,), dtype="f8", chunks=(4096,))
+    g["time"].attrs["unit"] = "s"
+    g.create_dataset("step", shape=(0,), maxshape=(None,), dtype="i8", chunks=(4096,))
+    for it in probes.items:
+        shape = it["shape"]
+        ds = g.create_dataset(it["name"], shape=(0,) + shape, maxshape=(None,) + shape,
+                              dtype="f8", chunks=(4096,) + shape)
+        ds.attrs.update(kind=it["kind"], field=it["field"], unit=it["unit"],
+                        unit_positions="m", **it["attrs"])
 
 
 def writer_tag() -> str:

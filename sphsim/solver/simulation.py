@@ -20,6 +20,7 @@ from .integrator import WATCH_CAUSES
 from ..scene.particles import Emitter, initial_particles, lattice_neighbours
 from ..scene.loader import Scene
 from .scheme import DtLimits
+from .probes import Sampler
 from .stepper import Stepper
 
 
@@ -116,6 +117,8 @@ class Simulation:
         self._energy_fail: float | None = None
         self._eos: dict | None = None  # metrics.eos_of, for the energy watch
         self.settle_steps = 0  # steps of settle() before step 0
+        # the scene's probes, gauges and forces (probes.py); None: none, nothing compiled
+        self.probes = Sampler(sc, self.choices) if sc.probes or sc.gauges or sc.forces else None
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -237,6 +240,8 @@ class Simulation:
         self.last_dt = dt
         if not nbad and self._collapse is None:
             self._watch_energy()
+            if self.probes is not None and self.probes.due(self.time):
+                self.probes.sample(self.stepper, self.time, self.steps)
         if nbad or self._collapse is not None or self._energy_fail is not None:
             self.unstable = self._diagnose(nbad)
             raise UnstableError(self.unstable["message"])
@@ -281,6 +286,8 @@ class Simulation:
         if self.steps == 0 and self.frames == 0:
             self.settle(poll)
             self.stepper.neighbour_pass()  # density and pressure for frame 0
+            if self.probes is not None:
+                self.probes.sample(self.stepper, self.time, self.steps)
             self._frame(writer)
         start = self.steps
         while self.time < duration * (1 - 1e-12):
@@ -351,8 +358,11 @@ class Simulation:
         meta = [self.time, self.steps, n, self.frames, self.next_frame, self.next_id]
         for e in self.emitters:
             meta += e.get_state()
-        return dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
-                    meta=np.array(meta, np.float64))
+        st = dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
+                  meta=np.array(meta, np.float64))
+        if self.choices.continuity:  # the densities, then the dt their next advance takes
+            st["rho"] = np.append(s.rho[:n], s.prm[L.DT_LAST]).astype(s.dtype)
+        return st
 
     def set_state(self, st: dict) -> None:
         s = self.stepper
@@ -361,11 +371,19 @@ class Simulation:
         s.n = n
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
         s.stale = True
+        s.moved2 = math.inf
+        s.summed = False  # (continuity: the densities start again from their kernel sum ...)
+        if self.choices.continuity and "rho" in st and len(st["rho"]) == n + 1:
+            s.rho[:n] = st["rho"][:n]  # (... unless the checkpoint holds them)
+            s.prm[L.DT_LAST] = st["rho"][n]
+            s.summed = True
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
         self._energy = None  # the energy watch takes its reference anew
         for k, e in enumerate(self.emitters):
             e.set_state(meta[6 + 2 * k: 8 + 2 * k])
+        if self.probes is not None:  # the next sample: the first after the checkpoint's time
+            self.probes.restart(self.time)
 
     def phase_times(self) -> dict:
         return dict(self.stepper.phase_time, output=self.wall_output)

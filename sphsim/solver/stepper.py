@@ -66,7 +66,10 @@ class Stepper:
             pos=np.zeros((dim, cap), dt), vel=np.zeros((dim, cap), dt),
             acc=np.zeros((cap, L.acc_width(dim)), dt), density=np.zeros(cap, dt),
             pressure=np.zeros(cap, dt), packed=np.zeros((cap, L.PACK), dt),
-            flags=np.zeros(cap, np.uint8))
+            flags=np.zeros(cap, np.uint8), drho=np.zeros(cap if ch.continuity else 1, dt))
+        # with the continuity equation the density is state: set by a summation once
+        # (start, resume, emitted particles), then integrated
+        self.summed = False
         self.pos[:, :n], self.vel[:, :n] = pos, vel
         # the rows are packed chunk by chunk, the chunks' room planned from the counts of
         # the last build (need, search.plan_regions): the list follows the mean row, not the
@@ -89,6 +92,9 @@ class Stepper:
         self.upart = np.zeros((grid.NCHUNK, 8), dt)
         self.stale = True  # the lists must be rebuilt before the next density
         self.builds = 0  # list builds so far
+        # the largest squared displacement since the last build (inf: the grid does not
+        # hold the particles): how far the probes look beyond h (probes.py)
+        self.moved2 = math.inf
         hint = max(8, int(neighbours_hint))
         # a first guess of a row (with half pairs about half the neighbours, plus room):
         # a row that outgrows it is planned anew from its count at the first build
@@ -166,6 +172,9 @@ class Stepper:
             self.prepare()
         st = Step(None)
         self.build_lists()
+        # with the continuity equation: the densities from the kernel sum once, then as
+        # integrated, without a step's advance (the next step's starts from this state)
+        self.prm[L.DT_LAST] = 0.0
         for name, run in self._units:
             if name in ("density", "pressure"):
                 run(self, st)
@@ -209,6 +218,7 @@ class Stepper:
         run = self.passes["search"]
         self.builds += 1
         self.stale = False
+        self.moved2 = 0.0
         size = search.region_chunk(self.n)
         reg = self.reg[: -(-self.n // size) + 1]
         while True:
@@ -248,6 +258,7 @@ class Stepper:
         near a wall): a fluid that moves together, such as a surge along the floor,
         keeps its lists longer under the second."""
         nbad, d2, l0, l1, l2, h0, h1, h2 = result
+        self.moved2 = float(d2)
         skin2 = float(self.prm[L.SKIN2])  # (skin h / 2)^2
         if not d2 <= skin2:
             box2 = (float(h0) - float(l0)) ** 2 + (float(h1) - float(l1)) ** 2
@@ -338,10 +349,12 @@ class Stepper:
         self.pos[:, s] = pos[:, :k]
         self.vel[:, s] = vel[:, :k]
         self.ids[s] = np.arange(first_id, first_id + k)
+        self.rho[s] = self.prm[L.RHO0]  # (the continuity equation's start for them)
         self.need[s] = self.need_hint
         self.n += k
         if k:
             self.stale = True
+            self.moved2 = math.inf
         return k
 
     def bytes_allocated(self) -> int:
