@@ -173,7 +173,7 @@ def cli():
 
 @cli.command()
 @click.argument("scene", required=False, type=click.Path(dir_okay=True))
-@click.option("--out", "out", type=click.Path(), help="Output HDF5 file (overrides output.path).")
+@click.option("--out", "-o", "out", type=click.Path(), help="Output HDF5 file (overrides output.path).")
 @click.option("--set", "overrides", multiple=True, metavar="TABLE.KEY=VALUE",
               help="Override a scene parameter, e.g. --set fluid.spacing=0.1 (repeatable).")
 @click.option("--threads", type=int, help="Numba threads (default: all cores).")
@@ -187,7 +187,15 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
 
     Exit status: 0 done, 2 bad input, 3 unstable (the output keeps every frame
     and the failing state), 4 output error, 130 interrupted (resume with --resume).
+    Under mpiexec -n N (N > 1) the run is split over the N ranks (docs/scaling.md).
     """
+    from . import console
+    from .parallel import world
+
+    comm = world()  # None unless launched on several MPI ranks
+    root = comm is None or comm.rank == 0
+    console.SILENT = not root  # rank 0 says what went wrong, once
+    quiet = quiet or not root
     from .io.resume import resume as resume_run
     from .io.writer import Writer, check_output_path
     from .scene.loader import load_scene
@@ -201,14 +209,23 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     path = resume or out or sc["output.path"]
     if not resume:
         check_output_path(path, overwrite)
-    set_threads(threads)
-    sim = Simulation(sc)
+    if comm is None:
+        set_threads(threads)
+        sim = Simulation(sc)
+    else:
+        from .parallel.rank import RankSimulation, default_threads, open_output
+
+        set_threads(threads or default_threads(comm))
+        sim = RankSimulation(sc, comm)
     if not quiet:
         compiling_note(sim)
     info = sim.summary()
     if not quiet:
         click.echo(summary_text(sim, info, path), err=True)
-    writer = resume_run(path, sim) if resume else Writer.create(path, sim, overwrite)
+    def open_writer():
+        return resume_run(path, sim) if resume else Writer.create(path, sim, overwrite)
+
+    writer = open_writer() if comm is None else open_output(sim, open_writer, bool(resume))
     if resume and not quiet:
         click.echo(f"resume     from t = {sim.time:.6g} s, step {sim.steps}, frame {sim.frames}", err=True)
     prog = Progress(sim, quiet)
@@ -221,15 +238,17 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
     except UnstableError as e:
         prog.close()
         writer.close("unstable", str(e), sim)
-        click.echo(f"sphsim: UNSTABLE: {e}\nsphsim: the output {path} keeps every frame written so "
-                   f"far and the failing state as its last frame.", err=True)
+        if root:
+            click.echo(f"sphsim: UNSTABLE: {e}\nsphsim: the output {path} keeps every frame written "
+                       f"so far and the failing state as its last frame.", err=True)
         sys.exit(e.exit_code)
     except KeyboardInterrupt:
         prog.close()
         writer.close("interrupted", f"interrupted at step {sim.steps}", sim)
-        click.echo(f"sphsim: interrupted at t = {sim.time:.6g} s (step {sim.steps}); {path} keeps "
-                   f"{sim.frames} frames; continue with: sphsim run {scene or ''} --resume {path}",
-                   err=True)
+        if root:
+            click.echo(f"sphsim: interrupted at t = {sim.time:.6g} s (step {sim.steps}); {path} "
+                       f"keeps {sim.frames} frames; continue with: sphsim run {scene or ''} "
+                       f"--resume {path}", err=True)
         sys.exit(130)
     except OutputError as e:
         prog.close()

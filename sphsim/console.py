@@ -20,13 +20,15 @@ from .errors import SphsimError
 # help option of a command's first context: without this a command invoked alone first
 # lost -h for good)
 HELP = {"help_option_names": ["-h", "--help"]}
+SILENT = False  # an MPI rank other than 0: rank 0 prints the one error line (cli.run)
 
 
 def fail(e: SphsimError, hard: bool = False) -> None:
     """One line on stderr and the error's exit status; hard: leave without the
     interpreter's clean-up (os._exit, after flushing), for a run whose HDF5 file could
     not be closed, as HDF5's own clean-up at exit then crashes (cli.run)."""
-    click.echo(f"sphsim: error: {e}", err=True)
+    if not SILENT:
+        click.echo(f"sphsim: error: {e}", err=True)
     if hard:
         sys.stdout.flush()
         sys.stderr.flush()

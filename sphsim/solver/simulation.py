@@ -80,9 +80,9 @@ class Simulation:
         lat = lattice_neighbours(self.dim, sc["fluid.h_ratio"])
         self.lattice_neighbours = lat
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
-        self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
-                               int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
-                               phased=phased)
+        self.stepper = self._make_stepper(pos, vel, cap,
+                                          int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8,
+                                          obst, phased)
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -97,6 +97,11 @@ class Simulation:
         self._energy_fail: float | None = None
         self._eos: dict | None = None  # metrics.eos_of, for the energy watch
         self.settle_steps = 0  # steps of settle() before step 0
+
+    def _make_stepper(self, pos, vel, cap: int, hint: int, obst, phased: bool) -> Stepper:
+        """The stepper of the initial particles (a rank's in parallel/rank.py)."""
+        return Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap, hint,
+                       obst, phased=phased)
 
     # -- views of the current state (first n particles) ---------------------
     @property
