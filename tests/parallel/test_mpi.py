@@ -1,0 +1,185 @@
+"""One run on several MPI ranks (sphsim/parallel/) against the serial run: the same
+particles after 500 steps on 2 and 3 ranks, mass and momentum conserved, the dam break's
+front crossing the ranks' cuts (migration and halos), a killed rank, --resume on another
+rank count. Each case runs mpiexec (MPICH's, from the `mpi` extra) on this machine."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sphsim
+
+HERE = Path(__file__).parent
+JOB = HERE / "mpi_job.py"
+DAM = HERE / "dambreak_2d.toml"
+COLLISION = HERE / "collision_2d.toml"
+ROOT = Path(sphsim.__file__).parent.parent  # this sphsim, for the ranks' imports
+
+
+def _mpiexec():
+    here = Path(sys.executable).parent / "mpiexec"
+    return str(here) if here.exists() else shutil.which("mpiexec")
+
+
+MPIEXEC = _mpiexec()
+try:
+    import mpi4py  # noqa: F401
+
+    MISSING = None if MPIEXEC else "no mpiexec on PATH (pip install 'sphsim[mpi]')"
+except ImportError:
+    MISSING = "mpi4py is not installed (pip install 'sphsim[mpi]')"
+
+pytestmark = pytest.mark.skipif(MISSING is not None, reason=str(MISSING))
+
+
+def _env():
+    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_NUM_THREADS="1")
+    for name in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MPI_LOCALNRANKS", "PMIX_SIZE"):
+        env.pop(name, None)  # (pytest itself under mpiexec: the serial run stays serial)
+    return env
+
+
+def _run(ranks: int, *args, timeout=300, check=True):
+    cmd = ([MPIEXEC, "-n", str(ranks)] if ranks > 1 else []) + [sys.executable, *map(str, args)]
+    p = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=timeout)
+    if check:
+        assert p.returncode == 0, p.stderr[-3000:]
+    return p
+
+
+def _job(tmp_path, scene, ranks, steps=500):
+    out = tmp_path / f"{scene.stem}_{ranks}.npz"
+    _run(ranks, JOB, scene, steps, out)
+    return dict(np.load(out))
+
+
+@pytest.fixture(scope="module")
+def dam(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("dam")
+    return {r: _job(tmp, DAM, r) for r in (1, 2, 3)}
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_same_particles_as_serial_after_500_steps(dam, ranks):
+    serial, par = dam[1], dam[ranks]
+    assert par["ids"].size == serial["ids"].size == 625
+    np.testing.assert_array_equal(par["ids"], serial["ids"])
+    assert par["time"] == pytest.approx(serial["time"], rel=1e-12)  # the same time steps
+    size = 4.0  # m: the domain's longest side
+    # float64: the sums differ from the serial run's only in their order (round-off)
+    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * size
+    assert np.abs(par["vel"] - serial["vel"]).max() < 1e-5 * np.abs(serial["vel"]).max()
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_the_front_crosses_the_cuts(dam, ranks):
+    """The column collapses along x: the slabs rebalance and particles change ranks; every
+    rank keeps a share of them (balanced by count)."""
+    par = dam[ranks]
+    moved = np.count_nonzero(par["rank"] != par["first_rank"])
+    assert moved > 10
+    counts = np.bincount(par["rank"], minlength=ranks)
+    assert counts.min() >= 0.8 * 625 / ranks
+    assert par["builds"] >= 5  # lists rebuilt (and particles migrated) along the way
+
+
+@pytest.fixture(scope="module")
+def collision(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("collision")
+    return {r: _job(tmp, COLLISION, r) for r in (1, 3)}
+
+
+@pytest.mark.parametrize("ranks", [1, 3])
+def test_mass_and_momentum_conserved(collision, ranks):
+    """Only pair forces act (no gravity, the blocks far from the walls), so the total
+    momentum stays its start, m (625 x (2, 0) + 225 x (-2, 0.5)) m/s, to round-off: a halo
+    missing a neighbour, or holding a stale one, breaks a pair's action and reaction."""
+    r = collision[ranks]
+    assert r["ids"].size == 625 + 225  # mass: every particle (of one mass) still there
+    np.testing.assert_array_equal(r["ids"], np.arange(850))
+    p = r["vel"].sum(axis=1)  # per unit mass
+    np.testing.assert_allclose(p, [800.0, 112.5], rtol=0, atol=1e-9 * 850 * 2.0)
+    assert np.count_nonzero(r["rank"] != r["first_rank"]) > 0 or ranks == 1
+    if ranks > 1:
+        assert np.abs(r["pos"] - collision[1]["pos"]).max() < 1e-5 * 6.0
+
+
+def _rank_pid(launcher: int, rank: int) -> int | None:
+    import psutil
+
+    for child in psutil.Process(launcher).children(recursive=True):
+        try:
+            if child.environ().get("PMI_RANK") == str(rank) and "sphsim" in " ".join(child.cmdline()):
+                return child.pid
+        except psutil.Error:
+            continue
+    return None
+
+
+def test_a_killed_rank_leaves_a_readable_file_that_resumes(tmp_path):
+    out = tmp_path / "killed.h5"
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "sphsim", "run", str(DAM), "-o", str(out),
+           "--quiet", "--set", "time.duration=5", "--set", "output.interval=0.01"]
+    p = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 240
+        frames = 0
+        while frames < 4 and time.time() < deadline and p.poll() is None:
+            time.sleep(0.5)
+            try:
+                with sphsim.open_run(out) as run:
+                    frames = run.n_frames
+            except Exception:  # noqa: BLE001 - not there yet, or caught mid-write
+                frames = 0
+        assert frames >= 4, "the run wrote no frames"
+        pid = _rank_pid(p.pid, 1)
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode != 0
+    with sphsim.open_run(out) as run:
+        k = run.n_frames
+        assert k >= 4
+        for f in range(k):
+            fr = run.frame(f, ("position", "id"))
+            assert fr["position"].shape == (625, 2) and np.isfinite(fr["position"]).all()
+            np.testing.assert_array_equal(fr["id"], np.arange(625))
+        t_last = float(run.times[k - 1])
+    # it continues, on another rank count, past the frames it had
+    r = _run(3, "-m", "sphsim", "run", DAM, "--resume", out, "--quiet", "--set",
+             f"time.duration={t_last + 0.03:.6g}", "--set", "output.interval=0.01")
+    with sphsim.open_run(out) as run:
+        assert run.status_state == "complete", r.stderr
+        assert run.n_frames >= k + 2
+        assert run.times[-1] == pytest.approx(t_last + 0.03)
+
+
+def test_serial_run_does_not_import_mpi4py():
+    code = ("import sys, sphsim.cli, sphsim.parallel as p; assert p.world() is None; "
+            "assert 'mpi4py' not in sys.modules")
+    p = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_scene_ranks_cannot_run_is_refused_once(tmp_path):
+    scene = tmp_path / "emit.toml"
+    scene.write_text(DAM.read_text() + "\n[[emitter]]\nposition = [0.5, 1.5]\ndirection = [1.0, 0.0]\n"
+                     "radius = 0.08\nspeed = 1.0\nrate = 100.0\nmax_particles = 100\n")
+    p = _run(2, "-m", "sphsim", "run", scene, "-o", tmp_path / "x.h5", check=False)
+    assert p.returncode == 2
+    lines = [x for x in p.stderr.splitlines() if x.startswith("sphsim: error:")]
+    assert len(lines) == 1 and "emitters are not supported on MPI ranks" in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "x.h5").exists()
