@@ -169,6 +169,8 @@ class RankStepper(Stepper):
         self.bytes_sent = 0  # bytes this rank sent: per-step refreshes
         self.bytes_built = 0  # ... and at builds (migration, new halo)
         self.refreshes = 0
+        self.time_waits = False  # time a barrier before each refresh (wait_time)
+        self.wait_time = 0.0
         x = pos[slabs.axis]
         slabs.balance(x, reduce=False)  # every rank has every initial particle
         me = np.flatnonzero(slabs.owner(x) == slabs.rank)
@@ -293,6 +295,10 @@ class RankStepper(Stepper):
     def _alltoall(self, w: int):
         """Send the rows of width w packed in bufs[w][0], receive into bufs[w][1]."""
         sb, rb, smsg, rmsg, nbytes = self.bufs[w]
+        if self.time_waits:  # (benchmarks: the wait for the slowest rank apart)
+            t0 = time.perf_counter()
+            self.slabs.comm.Barrier()
+            self.wait_time += time.perf_counter() - t0
         self.slabs.comm.Alltoallv(smsg, rmsg)
         self.bytes_sent += nbytes
         self.refreshes += 1
