@@ -33,11 +33,27 @@ def refuse(scene, size: int) -> None:
                          "into slabs; run it without mpiexec or make one axis walled")
 
 
+def same_code(comm) -> None:
+    """Every rank must run the same sphsim: its version and its kernel sources (the hash
+    that names the compile cache, jit.cache_dir)."""
+    import os
+
+    from ..jit import cache_dir
+    from ..version import __version__
+
+    every = comm.allgather((__version__, os.path.basename(cache_dir())))
+    if len(set(every)) > 1:
+        which = ", ".join(f"rank {r}: {v} ({h})" for r, (v, h) in enumerate(every))
+        raise InputError(f"the MPI ranks run different sphsim code ({which}); install the same "
+                         "sphsim on every machine")
+
+
 class RankSimulation(Simulation):
     def __init__(self, scene, comm):
         self.comm = comm
         self.rank, self.size = comm.Get_rank(), comm.Get_size()
         refuse(scene, self.size)
+        same_code(comm)
         self._gathered = None  # rank 0, while a frame is written: the fields sorted by id
         self._pending = None  # rank 0: a checkpoint read by --resume, until distribute()
         super().__init__(scene)

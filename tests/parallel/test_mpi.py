@@ -22,6 +22,7 @@ HERE = Path(__file__).parent
 JOB = HERE / "mpi_job.py"
 DAM = HERE / "dambreak_2d.toml"
 COLLISION = HERE / "collision_2d.toml"
+FEATURES = HERE / "features_2d.toml"
 ROOT = Path(sphsim.__file__).parent.parent  # this sphsim, for the ranks' imports
 
 
@@ -56,9 +57,9 @@ def _run(ranks: int, *args, timeout=300, check=True):
     return p
 
 
-def _job(tmp_path, scene, ranks, steps=500):
+def _job(tmp_path, scene, ranks, steps=500, *overrides):
     out = tmp_path / f"{scene.stem}_{ranks}.npz"
-    _run(ranks, JOB, scene, steps, out)
+    _run(ranks, JOB, scene, steps, out, *overrides)
     return dict(np.load(out))
 
 
@@ -111,6 +112,69 @@ def test_mass_and_momentum_conserved(collision, ranks):
     assert np.count_nonzero(r["rank"] != r["first_rank"]) > 0 or ranks == 1
     if ranks > 1:
         assert np.abs(r["pos"] - collision[1]["pos"]).max() < 1e-5 * 6.0
+
+
+def test_reflecting_walls_periodic_axis_obstacle_and_settling(tmp_path):
+    # (the energy watch off: this coarse scene with reflecting walls gains energy, on ranks
+    # as serially, at step 401)
+    serial, par = (_job(tmp_path, FEATURES, r, 500, "watch.max_energy_growth=0") for r in (1, 3))
+    np.testing.assert_array_equal(par["ids"], serial["ids"])
+    assert par["time"] == pytest.approx(serial["time"], rel=1e-12)
+    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * 4.0
+
+
+def test_a_blow_up_on_ranks_stops_all_with_the_serial_message(tmp_path):
+    """dt 20 x its sound limit: the watch fires at the same step as serially, names the
+    same count and speed, says so once, and the file keeps the failing state."""
+    outs, errs = {}, {}
+    for r in (1, 2):
+        outs[r] = tmp_path / f"blow_{r}.h5"
+        p = _run(r, "-m", "sphsim", "run", DAM, "-o", outs[r], "--quiet", "--set", "time.dt=0.004",
+                 "--set", "output.interval=0.004", check=False)
+        assert p.returncode == 3, p.stderr
+        errs[r] = p.stderr
+    assert errs[2].count("sphsim: UNSTABLE:") == 1 and "Traceback" not in errs[2]
+    msgs = []
+    for r in (1, 2):
+        with sphsim.open_run(outs[r]) as run:
+            assert run.status_state == "unstable"
+            msgs.append(run.status["message"])
+            assert run.n_frames == 6  # frames 0-4 and the failing state
+    head = [m.split("particle ids")[0] for m in msgs]
+    assert head[0] == head[1]  # step, time, cause, count, limits, max speed
+    assert "step 5" in head[0] and "speed above the limit" in head[0]
+
+
+def test_ctrl_c_stops_every_rank_and_the_run_resumes(tmp_path):
+    out = tmp_path / "int.h5"
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "sphsim", "run", str(DAM), "-o", str(out),
+           "--quiet", "--set", "time.duration=5"]
+    p = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         text=True)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and p.poll() is None:
+            time.sleep(0.5)
+            try:
+                with sphsim.open_run(out) as run:
+                    if run.n_frames >= 3:
+                        break
+            except Exception:  # noqa: BLE001 - not there yet
+                pass
+        p.send_signal(signal.SIGINT)
+        err = p.communicate(timeout=120)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert err.count("sphsim: interrupted at t =") == 1
+    with sphsim.open_run(out) as run:
+        assert run.status_state == "interrupted"
+        k, t = run.n_frames, float(run.times[-1])
+    _run(2, "-m", "sphsim", "run", DAM, "--resume", out, "--quiet", "--set",
+         f"time.duration={t + 0.1:.6g}")
+    with sphsim.open_run(out) as run:
+        assert run.status_state == "complete" and run.n_frames == k + 2
 
 
 def _rank_pid(launcher: int, rank: int) -> int | None:
