@@ -199,7 +199,8 @@ class RankSimulation(Simulation):
         stats = c.allgather((ratio.sum(), ratio.min(initial=np.inf), ratio.max(initial=-np.inf),
                              nb.sum(), nb.max(initial=0), s.capacity, s.bytes_allocated()))
         n = self.n_global
-        d.update(particles=n, capacity=sum(x[5] for x in stats),
+        per = d["output_bytes"] / max(d["frames"] * (s.n + s.capacity) / 2, 1)  # a particle's
+        d.update(output_bytes=int(d["frames"] * n * per),particles=n, capacity=sum(x[5] for x in stats),
                  density_ratio=(sum(x[0] for x in stats) / n, min(x[1] for x in stats),
                                 max(x[2] for x in stats)),
                  mean_neighbours=float(sum(x[3] for x in stats) / n),
