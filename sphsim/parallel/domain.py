@@ -169,6 +169,8 @@ class RankStepper(Stepper):
         self.bytes_sent = 0  # bytes this rank sent: per-step refreshes
         self.bytes_built = 0  # ... and at builds (migration, new halo)
         self.refreshes = 0
+        self.grows = 0  # times the arrays were reallocated for more particles
+        self._reduce = np.zeros(8)  # the reductions' values (a step allocates nothing)
         self.time_waits = False  # time a barrier before each refresh (wait_time)
         self.wait_time = 0.0
         x = pos[slabs.axis]
@@ -268,6 +270,7 @@ class RankStepper(Stepper):
     def _grow(self, n: int):
         """Reallocate every array for n particles and room (a rank's count moves with the
         fluid); keeps the timings and the compiled passes."""
+        self.grows += 1
         keep = (self.phase_time, self.builds, self.replans, self.compile_report)
         k = min(self.n, n)
         pos, vel, ids = self.pos[:, :k].copy(), self.vel[:, :k].copy(), self.ids[:k].copy()
@@ -308,7 +311,8 @@ class RankStepper(Stepper):
         from mpi4py import MPI
 
         a2, v2 = own_maxima(self.particles.acc, self.vel, self.own_idx)
-        buf = np.array([a2, v2], np.float64)
+        buf = self._reduce[:2]
+        buf[0], buf[1] = a2, v2
         self.slabs.comm.Allreduce(MPI.IN_PLACE, buf, op=MPI.MAX)
         return float(buf[0]), float(buf[1])
 
@@ -320,9 +324,10 @@ class RankStepper(Stepper):
         nbad, d2, l0, l1, l2, h0, h1, h2 = result
         if nbad:
             nbad = int(np.count_nonzero(self.flags[self.own_idx]))
-        d2 = float(d2) if np.isfinite(d2) else np.inf
-        buf = np.array([nbad, d2, -l0, -l1, -l2, h0, h1, h2], np.float64)
-        buf[~np.isfinite(buf)] = np.inf
+        buf = self._reduce
+        buf[:] = nbad, d2, -l0, -l1, -l2, h0, h1, h2
+        if not np.isfinite(buf).all():  # (NaN: a blown-up position; MAX must see it)
+            buf[~np.isfinite(buf)] = np.inf
         self.slabs.comm.Allreduce(MPI.IN_PLACE, buf, op=MPI.MAX)
         g = (int(buf[0]), buf[1], -buf[2], -buf[3], -buf[4], buf[5], buf[6], buf[7])
         return Stepper.note_motion(self, g)

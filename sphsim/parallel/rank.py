@@ -209,14 +209,19 @@ class RankSimulation(Simulation):
         return d
 
     def run(self, writer=None, progress=None, max_steps=None, poll=None) -> None:
+        from mpi4py import MPI
+
+        stop = np.zeros(1, np.int64)
+
         def collective_poll():
-            stop = 0
+            stop[0] = 0
             if poll is not None:
                 try:
                     poll()
                 except KeyboardInterrupt:
-                    stop = 1
-            if self.comm.allreduce(stop):
+                    stop[0] = 1
+            self.comm.Allreduce(MPI.IN_PLACE, stop, op=MPI.MAX)
+            if stop[0]:
                 raise KeyboardInterrupt
 
         super().run(writer, progress if self.rank == 0 else None, max_steps, collective_poll)

@@ -12,12 +12,19 @@ from sphsim.solver.simulation import Simulation
 
 def main():
     scene, steps, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-    sc = load_scene(scene, sys.argv[4:])
+    overrides = [a for a in sys.argv[4:] if not a.startswith("room=")]
+    sc = load_scene(scene, overrides)
     comm = world()
+    grows = 0
     if comm is None:
         sim = Simulation(sc)
     else:
+        from sphsim.parallel import domain
         from sphsim.parallel.rank import RankSimulation
+
+        for a in sys.argv[4:]:
+            if a.startswith("room="):  # the arrays' room over the particles (domain.ROOM)
+                domain.ROOM = float(a[5:])
 
         sim = RankSimulation(sc, comm)
     s = sim.stepper
@@ -28,8 +35,10 @@ def main():
             first = state(sim, comm)
     last = state(sim, comm)
     builds = s.builds
+    if comm is not None:
+        grows = comm.allreduce(sim.stepper.grows)
     if comm is None or comm.rank == 0:
-        np.savez(out, time=sim.time, builds=builds, **{f"first_{k}": v for k, v in first.items()},
+        np.savez(out, time=sim.time, builds=builds, grows=grows, **{f"first_{k}": v for k, v in first.items()},
                  **{k: v for k, v in last.items()})
 
 

@@ -114,6 +114,17 @@ def test_mass_and_momentum_conserved(collision, ranks):
         assert np.abs(r["pos"] - collision[1]["pos"]).max() < 1e-5 * 6.0
 
 
+def test_a_rank_that_outgrows_its_arrays_reallocates_them(tmp_path, collision):
+    """No room over the first slab and halo (domain.ROOM = 1): as the blocks meet, a rank's
+    particles and halo outgrow its arrays, which are reallocated at the build; the run
+    stays the serial one."""
+    r = _job(tmp_path, COLLISION, 3, 500, "room=1.0")
+    assert r["grows"] > 0
+    np.testing.assert_array_equal(r["ids"], collision[1]["ids"])
+    assert np.abs(r["pos"] - collision[1]["pos"]).max() < 1e-5 * 6.0
+    np.testing.assert_allclose(r["vel"].sum(axis=1), [800.0, 112.5], rtol=0, atol=1e-9 * 850 * 2.0)
+
+
 def test_reflecting_walls_periodic_axis_obstacle_and_settling(tmp_path):
     # (the energy watch off: this coarse scene with reflecting walls gains energy, on ranks
     # as serially, at step 401)
