@@ -19,7 +19,8 @@ and rebuilds at the same steps.
 The split axis is the longest of the domain's non-periodic axes: a periodic axis would
 wrap the first slab's halo to the last (refused if every axis is periodic). Walls (mirror
 ghosts included: a ghost of a listed particle mirrored across a wall along another axis is
-no nearer in the split coordinate) and obstacles act on each particle alone and need nothing.
+no nearer in the split coordinate) and obstacles act on each particle alone and need nothing;
+emitted particles join the rank whose slab they appear in (rank.py).
 """
 
 from __future__ import annotations
@@ -210,6 +211,18 @@ class RankStepper(Stepper):
         self.pos[:, :k], self.vel[:, :k], self.ids[:k] = pos, vel, ids
         self.need[:k] = self.need_hint
         self._own(k)
+
+    def add_own(self, pos, vel, ids) -> None:
+        """Emitted particles in this rank's slab (after its own and halo: the next build,
+        which every rank makes after an emission, sorts them in)."""
+        k, n = ids.size, self.n
+        if n + k > self.capacity:
+            self._grow(n + k)
+        self.pos[:, n:n + k], self.vel[:, n:n + k], self.ids[n:n + k] = pos, vel, ids
+        self.need[n:n + k] = self.need_hint
+        self.own_idx = np.concatenate([self.own_idx, np.arange(n, n + k)])
+        self.n, self.n_own = n + k, self.n_own + k
+        self.stale = True
 
     def own(self, arr: np.ndarray) -> np.ndarray:
         """The own particles' entries of a (..., capacity) array (a copy)."""

@@ -23,10 +23,6 @@ from .domain import RankStepper, Slabs, split_axis
 
 def refuse(scene, size: int) -> None:
     """What a run on ranks cannot do yet, as bad input."""
-    if scene.emitters:
-        raise InputError(f"{scene.source}: emitters are not supported on MPI ranks yet "
-                         f"({size} ranks); run this scene without mpiexec, or drop its [[emitter]] "
-                         "tables")
     periodic = [bool(x) for x in L.choices_from_scene(scene).periodic]
     if split_axis(scene["domain.lo"], scene["domain.hi"], periodic) is None:
         raise InputError(f"{scene.source}: every axis is periodic, so the domain cannot be cut "
@@ -124,6 +120,8 @@ class RankSimulation(Simulation):
         if g is None:
             raise RuntimeError("get_state on ranks is only defined while a frame is written")
         meta = [self.time, self.steps, self.n_global, self.frames, self.next_frame, self.next_id]
+        for e in self.emitters:
+            meta += e.get_state()
         return dict(pos=g["pos"], vel=g["vel"], ids=g["id"], meta=np.array(meta, np.float64))
 
     def set_state(self, st: dict) -> None:
@@ -136,6 +134,22 @@ class RankSimulation(Simulation):
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])
         self._energy = None  # the energy watch takes its reference anew
+        for k, e in enumerate(self.emitters):
+            e.set_state(meta[6 + 2 * k: 8 + 2 * k])
+
+    def emit(self) -> None:
+        """Every rank runs the emitters alike (the same layers, ids and energy brought in);
+        each keeps the particles in its slab, and all rebuild at the next step."""
+        s = self.stepper
+        for e in self.emitters:
+            for pos, vel in e.due(self.time):
+                k = pos.shape[1]
+                mine = np.flatnonzero(s.slabs.owner(pos[s.slabs.axis]) == self.rank)
+                s.add_own(pos[:, mine], vel[:, mine], self.next_id + mine)
+                s.stale = True
+                self.next_id += k
+                self.n_global += k
+                self._energy_in += self.brought_in(pos, vel)
 
     def distribute(self) -> None:
         """After --resume on rank 0: every rank takes its slab of the checkpoint (any rank

@@ -168,13 +168,17 @@ class Simulation:
 
     # -- running ------------------------------------------------------------
     def emit(self) -> None:
-        m, g, lo = self.scene["fluid.mass"], self.scene["gravity.g"], self.scene["domain.lo"]
         for e in self.emitters:
             for pos, vel in e.due(self.time):
                 k = self.stepper.add_particles(pos, vel, self.next_id)
                 self.next_id += k
-                self._energy_in += (0.5 * m * float((vel[:, :k] ** 2).sum())
-                                    - m * float(((pos[:, :k].T - lo) @ g).sum()))
+                self._energy_in += self.brought_in(pos[:, :k], vel[:, :k])
+
+    def brought_in(self, pos, vel) -> float:
+        """Kinetic + potential energy of emitted particles [J; J/m in 2D] (the energy
+        watch's account)."""
+        m, g, lo = self.scene["fluid.mass"], self.scene["gravity.g"], self.scene["domain.lo"]
+        return 0.5 * m * float((vel ** 2).sum()) - m * float(((pos.T - lo) @ g).sum())
 
     def energy(self) -> float:
         """Kinetic + potential (above domain.lo) + elastic energy of the current state

@@ -248,13 +248,33 @@ def test_serial_run_does_not_import_mpi4py():
     assert p.returncode == 0, p.stderr
 
 
+def test_emitters_on_ranks_and_resume_on_another_count(tmp_path):
+    """The stream's particles get the serial ids and end where the serial run's do; a run
+    on 2 ranks resumed on 3 ends where the serial run ends."""
+    scene = HERE / "emitter_2d.toml"
+    serial, par = (_job(tmp_path, scene, r, 1500) for r in (1, 3))
+    assert serial["ids"].size > 250 + 100  # the block and what the nozzle brought
+    np.testing.assert_array_equal(par["ids"], serial["ids"])
+    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * 3.0
+    whole, split = tmp_path / "whole.h5", tmp_path / "split.h5"
+    _run(1, "-m", "sphsim", "run", scene, "-o", whole, "--quiet", "--set", "time.duration=0.3")
+    _run(2, "-m", "sphsim", "run", scene, "-o", split, "--quiet", "--set", "time.duration=0.15")
+    _run(3, "-m", "sphsim", "run", scene, "--resume", split, "--quiet", "--set",
+         "time.duration=0.3")
+    with sphsim.open_run(whole) as a, sphsim.open_run(split) as b:
+        assert a.n_frames == b.n_frames
+        fa, fb = (r.frame(r.n_frames - 1, ("position", "id")) for r in (a, b))
+    o = np.argsort(fa["id"])
+    np.testing.assert_array_equal(fa["id"][o], fb["id"])
+    assert np.abs(fa["position"][o] - fb["position"]).max() < 1e-5 * 3.0
+
+
 def test_a_scene_ranks_cannot_run_is_refused_once(tmp_path):
-    scene = tmp_path / "emit.toml"
-    scene.write_text(DAM.read_text() + "\n[[emitter]]\nposition = [0.5, 1.5]\ndirection = [1.0, 0.0]\n"
-                     "radius = 0.08\nspeed = 1.0\nrate = 100.0\nmax_particles = 100\n")
+    scene = tmp_path / "periodic.toml"
+    scene.write_text(DAM.read_text().replace('walls = "mirror"', 'periodic = [true, true]'))
     p = _run(2, "-m", "sphsim", "run", scene, "-o", tmp_path / "x.h5", check=False)
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.startswith("sphsim: error:")]
-    assert len(lines) == 1 and "emitters are not supported on MPI ranks" in lines[0], p.stderr
+    assert len(lines) == 1 and "every axis is periodic" in lines[0], p.stderr
     assert "Traceback" not in p.stderr
     assert not (tmp_path / "x.h5").exists()
