@@ -24,6 +24,10 @@ DAM = HERE / "dambreak_2d.toml"
 COLLISION = HERE / "collision_2d.toml"
 FEATURES = HERE / "features_2d.toml"
 ROOT = Path(sphsim.__file__).parent.parent  # this sphsim, for the ranks' imports
+# float64 runs on ranks and serially part by round-off only: 1e-15-2e-14 m measured after
+# 500 steps; this bound (relative to the domain) leaves four orders of magnitude for its
+# growth and is still five below what a stale halo value does (1e-6 m and more)
+ROUND_OFF = 1e-10
 
 
 def _mpiexec():
@@ -76,8 +80,10 @@ def test_same_particles_as_serial_after_500_steps(dam, ranks):
     np.testing.assert_array_equal(par["ids"], serial["ids"])
     assert par["time"] == pytest.approx(serial["time"], rel=1e-12)  # the same time steps
     size = 4.0  # m: the domain's longest side
-    # float64: the sums differ from the serial run's only in their order (round-off)
-    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * size
+    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * size  # the issue's bound
+    # float64: the sums differ from the serial run's only in their order, so the runs part by
+    # round-off (measured 2e-14 m); a halo value one step stale parts them by 1e-6 m or more
+    assert np.abs(par["pos"] - serial["pos"]).max() < ROUND_OFF * size
     assert np.abs(par["vel"] - serial["vel"]).max() < 1e-5 * np.abs(serial["vel"]).max()
 
 
@@ -123,6 +129,21 @@ def test_a_rank_that_outgrows_its_arrays_reallocates_them(tmp_path, collision):
     np.testing.assert_array_equal(r["ids"], collision[1]["ids"])
     assert np.abs(r["pos"] - collision[1]["pos"]).max() < 1e-5 * 6.0
     np.testing.assert_allclose(r["vel"].sum(axis=1), [800.0, 112.5], rtol=0, atol=1e-9 * 850 * 2.0)
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_3d_with_the_vector_blocks(tmp_path, precision):
+    """3D, Wendland: the density and force passes' eight-at-a-time blocks, which read the
+    packed rows' positions (the halo's refresh writes them). float32 round-off grows over
+    the 500 steps (measured 9e-7 m); the bound is the same 1e-5 of the domain."""
+    scene = HERE / "dambreak_3d.toml"
+    p = f'scene.precision="{precision}"'
+    serial, par = (_job(tmp_path, scene, r, 500, p) for r in (1, 2))
+    np.testing.assert_array_equal(par["ids"], serial["ids"])
+    assert np.count_nonzero(par["rank"] != par["first_rank"]) > 0
+    assert np.abs(par["pos"] - serial["pos"]).max() < 1e-5 * 2.0
+    if precision == "float64":  # (measured 1.4e-15 m; 1.5e-6 without the packed positions)
+        assert np.abs(par["pos"] - serial["pos"]).max() < ROUND_OFF * 2.0
 
 
 def test_reflecting_walls_periodic_axis_obstacle_and_settling(tmp_path):
