@@ -35,4 +35,22 @@ def world():
         raise InputError(f"launched on {launched_size()} MPI ranks but mpi4py cannot be "
                          f"imported ({e}); install it with: pip install 'sphsim[mpi]'") from None
     comm = MPI.COMM_WORLD
-    return comm if comm.Get_size() > 1 else None
+    if comm.Get_size() <= 1:
+        return None
+    _abort_on_crash(comm)
+    return comm
+
+
+def _abort_on_crash(comm) -> None:
+    """An exception no command catches, on one rank, would leave the others waiting in
+    their next exchange for ever: print it, then abort every rank."""
+    import sys
+
+    hook = sys.excepthook
+
+    def abort(*exc):
+        hook(*exc)
+        sys.stderr.flush()
+        comm.Abort(1)
+
+    sys.excepthook = abort

@@ -299,3 +299,25 @@ def test_a_scene_ranks_cannot_run_is_refused_once(tmp_path):
     assert len(lines) == 1 and "every axis is periodic" in lines[0], p.stderr
     assert "Traceback" not in p.stderr
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_more_ranks_than_particles_is_refused_once(tmp_path):
+    scene = tmp_path / "two.toml"
+    scene.write_text(DAM.read_text().replace("hi = [1.0, 1.0]", "hi = [0.08, 0.04]"))
+    p = _run(3, "-m", "sphsim", "run", scene, "-o", tmp_path / "x.h5", check=False)
+    assert p.returncode == 2, p.stderr
+    lines = [x for x in p.stderr.splitlines() if x.startswith("sphsim: error:")]
+    assert len(lines) == 1 and "2 particles cannot be split over 3 ranks" in lines[0], p.stderr
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_crash_on_one_rank_stops_every_rank(tmp_path):
+    """An uncaught exception on rank 1 only (here: an injected one): every rank stops with
+    a non-zero status and the traceback is shown, instead of rank 0 waiting for ever."""
+    code = ("import sphsim.parallel as p; c = p.world(); c.barrier(); "
+            "(c.rank == 1) and (1 / 0); c.barrier()")
+    t0 = time.time()
+    p = _run(2, "-c", code, check=False, timeout=120)
+    assert p.returncode != 0
+    assert "ZeroDivisionError" in p.stderr
+    assert time.time() - t0 < 100
