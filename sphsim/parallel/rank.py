@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import InputError, OutputError, SphsimError, UnstableError
+from ..errors import InputError, OutputError, SphsimError
 from ..physics.energy import energy
 from ..solver import layout as L
 from ..solver.simulation import Simulation
@@ -214,7 +214,8 @@ class RankSimulation(Simulation):
                              nb.sum(), nb.max(initial=0), s.capacity, s.bytes_allocated()))
         n = self.n_global
         per = d["output_bytes"] / max(d["frames"] * (s.n + s.capacity) / 2, 1)  # a particle's
-        d.update(output_bytes=int(d["frames"] * n * per),particles=n, capacity=sum(x[5] for x in stats),
+        d.update(output_bytes=int(d["frames"] * n * per), particles=n,
+                 capacity=sum(x[5] for x in stats),
                  density_ratio=(sum(x[0] for x in stats) / n, min(x[1] for x in stats),
                                 max(x[2] for x in stats)),
                  mean_neighbours=float(sum(x[3] for x in stats) / n),
@@ -282,4 +283,4 @@ def default_threads(comm) -> int:
     return max(1, (os.cpu_count() or 1) // local)
 
 
-__all__ = ["RankSimulation", "NullWriter", "open_output", "default_threads", "UnstableError"]
+__all__ = ["RankSimulation", "NullWriter", "open_output", "default_threads"]

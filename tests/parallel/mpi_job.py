@@ -38,7 +38,8 @@ def main():
     if comm is not None:
         grows = comm.allreduce(sim.stepper.grows)
     if comm is None or comm.rank == 0:
-        np.savez(out, time=sim.time, builds=builds, grows=grows, **{f"first_{k}": v for k, v in first.items()},
+        np.savez(out, time=sim.time, builds=builds, grows=grows,
+                 **{f"first_{k}": v for k, v in first.items()},
                  **{k: v for k, v in last.items()})
 
 

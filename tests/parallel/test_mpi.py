@@ -214,7 +214,8 @@ def _rank_pid(launcher: int, rank: int) -> int | None:
 
     for child in psutil.Process(launcher).children(recursive=True):
         try:
-            if child.environ().get("PMI_RANK") == str(rank) and "sphsim" in " ".join(child.cmdline()):
+            env, cmd = child.environ(), " ".join(child.cmdline())
+            if env.get("PMI_RANK") == str(rank) and "sphsim" in cmd:
                 return child.pid
         except psutil.Error:
             continue
