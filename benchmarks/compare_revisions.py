@@ -2,6 +2,7 @@
 
     python benchmarks/compare_revisions.py REV [REV ...] [--particles 10000] [--steps 200]
         [--threads 2] [--rounds 3] [--warmup 20]
+    python benchmarks/compare_revisions.py REV [REV ...] --start [--rounds 3]
 
 Each revision is checked out into a temporary git worktree and the same
 workload (the built-in dam break resized to --particles, warm JIT cache,
@@ -21,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 WORKLOAD = r"""
@@ -36,12 +38,45 @@ ov = [f"block.0.hi=[{nx*s},{ny*s},{nz*s}]", f"domain.hi=[{3*nx*s},{1.6*ny*s},{nz
       "time.duration=100"]
 sim = Simulation(load_scene(None, ov))
 sim.run(max_steps=warmup)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 sim.run(max_steps=steps)
+cpu = 1000 * (time.process_time() - c0) / steps
 import sphsim
 assert os.path.realpath(sphsim.__file__).startswith(os.path.realpath(os.getcwd())), sphsim.__file__
-print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps}))
+print(json.dumps({"n": sim.n, "ms": 1000 * (time.perf_counter() - t0) / steps, "cpu": cpu}))
 """
+
+START = r"""
+import numba, sys
+from sphsim import load_scene, Simulation
+numba.set_num_threads(int(sys.argv[1]))
+Simulation(load_scene(None, ["time.duration=100"])).run(max_steps=2)
+"""
+
+
+def starts(a, trees, tmp) -> int:
+    cold: dict[str, list[float]] = {r: [] for r in a.revs}
+    warm: dict[str, list[float]] = {r: [] for r in a.revs}
+    for rnd in range(a.rounds):
+        for rev, wt in trees.items():
+            cache = tmp / f"start-{rnd}-{rev.replace('/', '_')}"
+            env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(cache))
+            for into in (cold, warm):
+                t0 = time.perf_counter()
+                out = subprocess.run([sys.executable, "-c", START, str(a.threads)], env=env,
+                                     capture_output=True, text=True, cwd=str(wt))
+                if out.returncode:
+                    print(f"{rev}: failed\n{out.stderr[-2000:]}")
+                    return 1
+                into[rev].append(time.perf_counter() - t0)
+    print(f"{'revision':14s} {'cold s (median)':>16s} {'vs first':>9s} {'warm s (median)':>16s} {'vs first':>9s}")
+    c0, w0 = statistics.median(cold[a.revs[0]]), statistics.median(warm[a.revs[0]])
+    for rev in a.revs:
+        c, w = statistics.median(cold[rev]), statistics.median(warm[rev])
+        print(f"{rev:14s} {c:16.2f} {c0 / c:8.2f}x {w:16.2f} {w0 / w:8.2f}x   "
+              f"cold {', '.join(f'{t:.1f}' for t in cold[rev])}; warm {', '.join(f'{t:.2f}' for t in warm[rev])}")
+    print(f"start of the built-in dam break + 2 steps, threads {a.threads}, {a.rounds} rounds")
+    return 0
 
 
 def main() -> int:
@@ -52,6 +87,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--start", action="store_true", help="time cold and warm starts instead")
     a = ap.parse_args()
     root = Path(__file__).resolve().parents[1]
     tmp = Path(tempfile.mkdtemp(prefix="sphsim-revs-"))
@@ -62,7 +98,10 @@ def main() -> int:
                        check=True, capture_output=True)
         trees[rev] = wt
     times: dict[str, list[float]] = {r: [] for r in a.revs}
+    cpus: dict[str, list[float]] = {r: [] for r in a.revs}
     try:
+        if a.start:
+            return starts(a, trees, tmp)
         for rnd in range(a.rounds + 1):  # round 0 fills each revision's JIT cache
             for rev, wt in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(tmp / "cache"))
@@ -75,12 +114,18 @@ def main() -> int:
                 res = json.loads(out.stdout.strip().splitlines()[-1])
                 if rnd:
                     times[rev].append(res["ms"])
+                    cpus[rev].append(res["cpu"])
         base = statistics.median(times[a.revs[0]])
-        print(f"{'revision':14s} {'ms/step (median)':>17s} {'runs':>24s} {'vs first':>9s}")
+        # CPU ms/step (the process's CPU time, all its threads): on a loaded machine less
+        # disturbed than the wall time, as other processes' time is not counted
+        cbase = statistics.median(cpus[a.revs[0]])
+        print(f"{'revision':14s} {'ms/step (median)':>17s} {'runs':>24s} {'vs first':>9s} "
+              f"{'CPU ms/step':>12s} {'vs first':>9s}")
         for rev in a.revs:
             med = statistics.median(times[rev])
             runs = ", ".join(f"{t:.2f}" for t in times[rev])
-            print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.2f}x")
+            cmed = statistics.median(cpus[rev])
+            print(f"{rev:14s} {med:17.3f} {runs:>24s} {base / med:8.3f}x {cmed:12.3f} {cbase / cmed:8.3f}x")
         print(f"particles {res['n']}, threads {a.threads}, {a.steps} steps after {a.warmup} x "
               f"{a.rounds} rounds")
     finally:

@@ -4,6 +4,7 @@ Ctrl-C, SIGTERM or SIGKILL (readable file, exit 130, --resume bit for bit)."""
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -305,3 +306,65 @@ def test_a_killed_run_leaves_a_readable_file_that_resumes_bit_for_bit(long_run, 
     ok(cli("run", str(scene), "--resume", str(out), "-q"))
     assert status_of(out)["state"] == "complete"
     assert_same_frames(read_frames(out), ref)
+
+
+def test_top_level_help_lists_each_command_once_and_imports_no_solver():
+    out = subprocess.run(sphsim_command() + ["--help"], capture_output=True, text=True, timeout=120,
+                         env={**__import__("os").environ, "PYTHONPROFILEIMPORTTIME": "1"})
+    assert out.returncode == 0, out.stderr
+    for command in COMMANDS:
+        assert len(re.findall(rf"^  {command} ", out.stdout, re.M)) == 1, command
+    imported = {line.split("|")[-1].strip() for line in out.stderr.splitlines() if "|" in line}
+    assert "click" in imported  # (the import list was read)
+    assert not {"numba", "numpy", "h5py", "pyvista", "matplotlib"} & imported
+
+
+@pytest.mark.parametrize("command, module, extra", [("render", "pyvista", "render"),
+                                                     ("export", "pyvista", "render"),
+                                                     ("bench", "matplotlib", "plot")])
+def test_a_command_whose_extra_is_missing_says_what_to_install(command, module, extra, in_tmp,
+                                                               cli, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == module
+                        else real(name, *a))
+    (in_tmp / "x.h5").write_bytes(b"")
+    args = ["--plot", "p.png", "--particles", "500"] if command == "bench" else ["x.h5"]
+    res = cli(command, *args)
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"sphsim: error: {'--plot' if command == 'bench' else 'sphsim ' + command} "
+                                  f"needs {module}, which is not installed: pip install 'sphsim[{extra}]'")
+
+
+@pytest.mark.slow
+def test_a_second_overwrite_run_is_refused_while_the_first_runs(long_run, tmp_path, cli):
+    # two `--overwrite` runs on one file: the first run's result was lost and the sidecar
+    # described the other; now the second is refused while the first holds the file
+    scene, ref = long_run
+    out = tmp_path / "o.h5"
+    out.write_bytes(b"an older result")
+    proc = subprocess.Popen(sphsim_command() + ["run", str(scene), "--out", str(out), "--threads", "1",
+                                                "-q", "--overwrite"], stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while True:
+            assert proc.poll() is None, proc.stderr.read()
+            try:
+                if len(read_frames(out)) >= 2:
+                    break
+            except (OSError, KeyError, ValueError, RuntimeError):
+                pass
+            assert time.monotonic() - t0 < 300
+            time.sleep(0.01)
+        res = cli("run", str(scene), "--out", str(out), "-q", "--overwrite")
+        assert res.exit_code == 2, res.output
+        assert f"output {out} is being written by another sphsim run (process {proc.pid})" in res.stderr
+        assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert status_of(out)["state"] == "complete"
+    assert_same_frames(read_frames(out), ref)
+    assert out.with_suffix(".xmf").read_text().count('<Grid Name="frame"') == len(ref)

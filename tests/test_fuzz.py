@@ -282,9 +282,11 @@ def test_a_tiny_or_huge_spacing_or_h_is_a_scene_error(key, value):
     # got its upper end; found by the mutated-scenes fuzz with ten times the examples
     t = small_scene(3)
     t["fluid"][key] = value
+    if key == "h":
+        del t["fluid"]["h_ratio"]  # (both given is an error of its own)
     with pytest.raises(SceneError) as e:
         parse_scene(toml_text(t), "<fuzz>")
-    assert "out of range" in str(e.value), str(e.value)
+    assert "out of range" in str(e.value) or "too large" in str(e.value), str(e.value)
 
 
 def test_every_shipped_scene_loads_under_the_fuzz_checks():
@@ -483,6 +485,10 @@ def test_a_write_failure_on_a_tiny_tmpfs(scene_file, in_tmp):
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.returncode == 4, (r.returncode, r.stderr)
         assert len(read_frames(out)) >= 1  # what was written stays readable
+        from conftest import status_of
+
+        assert status_of(out)["state"] == "error"  # not left "running"
+        # (the sidecar is rewritten only where there is room: test_ownership checks it)
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 

@@ -12,7 +12,7 @@ paper's per-phase times (ms and ticks of 1e-5 ms, Zhang 2024 Figures 3-4),
 the writer's time per frame, the cost of the phase clocks, memory per
 particle and the fitted growth exponent p of ms/step ~ N^p.
 
-Accuracy: `--accuracy` runs the reference problems (sphsim.bench.metrics) at points
+Accuracy: `--accuracy` runs the reference problems (sphsim.accuracy.metrics) at points
 that move one knob at a time away from the shipped defaults, and reports each
 problem's error against wall time with the Pareto front marked.
 
@@ -35,6 +35,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from ..accuracy.metrics import PRIMARY, REFERENCES, configs_dir
 from ..console import HELP
 from ..physics.kernels import KERNELS
 from ..solver.scheme import Step
@@ -835,7 +836,29 @@ def _plt():
     return plt
 
 
+def _log_labels(axis) -> None:
+    """Labels at 1, 2 and 5 x 10^k on a log axis (matplotlib's default labels only the
+    powers of ten, often one or two across a panel)."""
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False,
+                                                     minor_thresholds=(np.inf, np.inf)))
+    axis.set_minor_locator(LogLocator(base=10, subs=np.arange(2, 10) * 1.0))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
+    plt = _plt()
+    fig = speed_figure(rows, fit, title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def speed_figure(rows: list[dict], fit: dict, title: str):
+    """The speed plot: steps/s against N with the fit, and the separately timed phases of
+    the paper stacked, with the production step's own ms/step over them (the phased run
+    times each phase apart, with its own overheads, so the stack is not the real step)."""
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.8))
     by_t: dict = {}
@@ -852,11 +875,14 @@ def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
         if math.isfinite(p) and len(ns) > 1:
             c = np.exp(np.mean(np.log(sps) + p * np.log(ns)))
             xs = np.geomspace(ns.min(), ns.max(), 50)
+            # the axis is steps/s, so the line is N^-p (ms/step ~ N^p)
             a1.plot(xs, c * xs ** -p, "--", lw=1, color="gray")
-            a1.text(xs[25], c * xs[25] ** -p * 1.15, f"ms/step ~ N^{p:.2f}", fontsize=8,
-                    color="gray")
+            a1.text(xs[25], c * xs[25] ** -p * 1.15, f"steps/s ~ N^-{p:.2f} (ms/step ~ N^{p:.2f})",
+                    fontsize=8, color="gray")
     a1.set_xscale("log")
     a1.set_yscale("log")
+    _log_labels(a1.xaxis)
+    _log_labels(a1.yaxis)
     a1.set_xlabel("particles N")
     a1.set_ylabel("steps / s (the paper's frame rate)")
     a1.set_title("production step (median; bars: min..max over repeats)", fontsize=9)
@@ -867,21 +893,23 @@ def plot_speed(rows: list[dict], path: str, fit: dict, title: str) -> None:
         rs = [r for r in by_t[t0] if math.isfinite(r.get("density_ms", math.nan))]
         if rs:
             ns = np.array([r["particles"] for r in rs], float)
-            names = list(PHASES) + ["output"]
+            names = list(PHASES)  # (the writer's time is not part of a step)
             ys = np.nan_to_num(np.array([[r[f"{k}_ms"] for r in rs] for k in names]))
-            a2.stackplot(ns, ys, labels=names, alpha=0.85)
+            a2.stackplot(ns, ys, labels=[f"{k} (timed apart)" for k in names], alpha=0.85)
+            a2.plot(ns, [r["ms_per_step"] for r in rs], "k-o", ms=3, lw=1.5,
+                    label="production step (fused passes)")
             if ns.max() / ns.min() > 20:
                 a2.set_xscale("log")
+                _log_labels(a2.xaxis)
             a2.set_xlabel("particles N")
             a2.set_ylabel("ms / step")
-            a2.set_title(f"the paper's phases, stacked ({t0} thread{'s' if t0 != 1 else ''})",
-                         fontsize=9)
+            a2.set_title(f"the paper's phases timed apart, stacked, and the real step "
+                         f"({t0} thread{'s' if t0 != 1 else ''})", fontsize=9)
             a2.legend(fontsize=7, loc="upper left")
             a2.grid(True, alpha=0.3)
     fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 # ---------------------------------------------------------------------------
@@ -905,9 +933,6 @@ PROBLEMS = ("tank2d", "martin_moyce_2d")
 QUICK_DURATION = {"tank2d": 0.1, "tank3d": 0.05, "martin_moyce_2d": 0.1, "martin_moyce_3d": 0.05}
 
 #: The error each problem is judged by (lower is better) and the other errors reported.
-PRIMARY = {"tank2d": ["p_rms"], "tank3d": ["p_rms"],
-           "martin_moyce_2d": ["front_rel_rms", "height_rel_rms"],
-           "martin_moyce_3d": ["front_rel_rms", "height_rel_rms"]}
 REPORTED = {"tank": ["p_rms", "p_bottom", "rho_max_err", "drift_rms", "surface_drop"],
             "martin_moyce": ["front_rms", "front_rel_rms", "height_rms", "height_rel_rms",
                              "front_points", "height_points"]}
@@ -918,7 +943,6 @@ def accuracy_points(problems, knobs) -> list[dict]:
     """The sweep: the shipped defaults, then one knob at a time. Each point maps a
     problem name to its `table.key=value` overrides (a knob value equal to a
     scene's own is dropped for that scene)."""
-    from .metrics import configs_dir
     from ..scene.loader import load_scene
     from ..solver.simulation import Simulation
 
@@ -961,24 +985,40 @@ def pareto_mask(cost, err) -> np.ndarray:
     return mask
 
 
-def run_accuracy(problems, knobs, duration: dict | None, log=None) -> list[dict]:
-    from .metrics import run_reference
+def run_accuracy(problems, knobs, duration: dict | None, log=None, cluster=None) -> list[dict]:
+    # each (point, problem) is one call through `sphsim sweep`'s machinery (sweep.engine): in
+    # this process one after another (cluster None), or one Dask task each on a cluster
+    from ..sweep.engine import execute
+    from ..sweep.task import reference_call
 
-    rows = []
     points = accuracy_points(problems, knobs)
+    calls = [(k, p) for k, pt in enumerate(points) for p in problems if p in pt["overrides"]]
+    items = [dict(problem=p, overrides=points[k]["overrides"][p],
+                  duration=None if duration is None else duration.get(p),
+                  threads=cluster.threads if cluster is not None else None) for k, p in calls]
+    results: dict = {}
+
+    def done(i, res, err):
+        results[calls[i]] = (res, err)
+        k, p = calls[i]
+        if log and err is None:
+            log(f"  [{k + 1}/{len(points)}] {points[k]['label']:<34} {p:<16} "
+                f"{res['call_s']:6.1f} s" + ("  UNSTABLE" if res.get("unstable") else ""))
+
+    execute(cluster, reference_call, items, done, prefix="sphsim-accuracy")
+    for res, err in results.values():
+        if err is not None:
+            raise err
+    rows = []
     for k, pt in enumerate(points):
         row = dict(point=pt["label"], knob=pt["knob"], value=pt["value"])
         for p in problems:
             if p not in pt["overrides"]:
                 row[f"{p}.skipped"] = 1.0
                 continue
-            t0 = time.perf_counter()
-            res = run_reference(p, pt["overrides"][p], None if duration is None else duration.get(p))
-            if log:
-                log(f"  [{k + 1}/{len(points)}] {pt['label']:<34} {p:<16} "
-                    f"{time.perf_counter() - t0:6.1f} s" + ("  UNSTABLE" if res.get("unstable") else ""))
+            res = results[(k, p)][0]
             for key, v in res.items():
-                if key != "message":
+                if key not in ("message", "call_s"):
                     row[f"{p}.{key}"] = v
             if res.get("unstable"):
                 row[f"{p}.message"] = res.get("message", "")
@@ -1087,7 +1127,15 @@ def defaults_verdict(rows: list[dict], problems) -> str:
 
 def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
     plt = _plt()
-    from matplotlib.ticker import NullFormatter
+    fig = accuracy_figure(rows, problems, title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def accuracy_figure(rows: list[dict], problems, title: str):
+    """Error against wall time per problem and overall, the Pareto front as a staircase
+    (to the right edge, so a front of one point shows too)."""
+    plt = _plt()
 
     panels = [("overall", "wall_s", "score", "score (error / defaults' error)")] + [
         (p, f"{p}.wall_s", f"{p}.error", " + ".join(PRIMARY[p]) + (" (mean)" if len(PRIMARY[p]) > 1 else ""))
@@ -1113,11 +1161,14 @@ def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
         front = [i for i, r in enumerate(rows) if r[flag] and fin[i]]
         front.sort(key=lambda i: xs[i])
         if front:
-            ax.step(xs[front], ys[front], where="post", color="red", lw=1, label="Pareto front")
+            fx = list(xs[front]) + [max(xs[fin].max() * 1.5, xs[front][-1] * 1.5)]
+            fy = list(ys[front]) + [ys[front][-1]]
+            ax.step(fx, fy, where="post", color="red", lw=1, label="Pareto front", zorder=2)
         ax.set_xscale("log")
-        ax.xaxis.set_minor_formatter(NullFormatter())
+        _log_labels(ax.xaxis)
         if fin.any() and ys[fin].max() / max(ys[fin].min(), 1e-300) > 10:
             ax.set_yscale("log")
+            _log_labels(ax.yaxis)
         ax.set_xlabel("wall time [s] (compilation excluded)")
         ax.set_ylabel(ylab)
         ax.set_title(tag, fontsize=9)
@@ -1129,8 +1180,7 @@ def plot_accuracy(rows: list[dict], problems, path: str, title: str) -> None:
     axes[0].legend(handles=handles, fontsize=6, loc="best")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 # ---------------------------------------------------------------------------
@@ -1236,11 +1286,16 @@ def _check_out(path: str | None, what: str) -> None:
 @click.option("--duration", type=click.FloatRange(0, None, min_open=True),
               help="With --accuracy: scene seconds per run (default: each scene's own; "
                    "--quick: 0.1 s in 2D, 0.05 s in 3D).")
+@click.option("--workers", type=click.IntRange(1, None),
+              help="With --accuracy: run the points on a local Dask cluster of this many "
+                   "workers, each with --threads Numba threads (default: one after another here).")
+@click.option("--scheduler", metavar="tcp://HOST:8786",
+              help="With --accuracy: run the points on this Dask scheduler's workers.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress lines.")
 def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat, threads_text,
                   precision,
                   csv_path, json_path, plot_path, phases, overhead, output_frames, accuracy, quick,
-                  problems, duration, quiet):
+                  problems, duration, workers, scheduler, quiet):
     """Time the solver against particle count (the paper's Section 4.3 and Figures 3-4).
 
     Each count resizes the scene (spacing and h fixed; the domain and blocks
@@ -1261,6 +1316,13 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
 
     for p, what in ((csv_path, "--csv"), (json_path, "--json"), (plot_path, "--plot")):
         _check_out(p, what)
+    if plot_path:
+        from ..console import require
+
+        try:
+            require("matplotlib", "plot", "--plot")  # (before the sweep, not after its minutes)
+        except SphsimError as e:
+            fail(e)
     if csv_path == "-" and json_path == "-":
         raise click.BadParameter("only one of --csv and --json can go to stdout", param_hint="--csv")
     to_err = "-" in (csv_path, json_path)
@@ -1271,7 +1333,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
     try:
         if accuracy:
             _accuracy_command(problems, quick, duration, threads, csv_path, json_path, plot_path,
-                              to_err, log)
+                              to_err, log, workers, scheduler)
             return
         base = load_scene(scene, list(overrides) + ([f"scene.precision={precision!r}".replace("'", '"')]
                                                      if precision else []))
@@ -1338,10 +1400,9 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
 
 
 def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_path, plot_path,
-                      to_err, log):
+                      to_err, log, workers=None, scheduler=None):
     import numba
 
-    from .metrics import REFERENCES
 
     problems = [p.strip() for p in problems_text.split(",") if p.strip()]
     bad = [p for p in problems if p not in REFERENCES]
@@ -1359,9 +1420,19 @@ def _accuracy_command(problems_text, quick, duration, threads, csv_path, json_pa
         durations = {p: duration for p in problems}
     elif quick:
         durations = {p: QUICK_DURATION[p] for p in problems}
+    from ..sweep import engine
+
+    if workers and scheduler:
+        raise click.BadParameter("give --workers or --scheduler, not both", param_hint="--workers")
+    cluster = (engine.local_cluster(*engine.plan(10**6, workers, threads[0] or 1)) if workers else
+               engine.connect(scheduler, threads=threads[0] or 1) if scheduler else None)
     log(f"bench --accuracy: {', '.join(problems)}; {'quick' if quick else 'full'} sweep, "
-        f"{numba.get_num_threads()} thread(s)")
-    rows = run_accuracy(problems, knobs, durations, log=log)
+        + (cluster.description if cluster else f"{numba.get_num_threads()} thread(s)"))
+    try:
+        rows = run_accuracy(problems, knobs, durations, log=log, cluster=cluster)
+    finally:
+        if cluster is not None:
+            cluster.close()
     machine = machine_info()
     text = [accuracy_table(rows, problems), "", "mass / energy / momentum bookkeeping "
             "(mass_error: particles lost or made; energy_growth: max (E(t) - E(0)) / E_pot(0); "

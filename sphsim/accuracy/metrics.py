@@ -49,6 +49,10 @@ MM_HEIGHT = np.array([
     (3.06, 0.28), (3.44, 0.22), (4.20, 0.17), (5.25, 0.11), (7.40, 0.06)])
 
 REFERENCES = ("tank2d", "tank3d", "martin_moyce_2d", "martin_moyce_3d")
+# the errors that rank a point of the speed/accuracy trade, per problem (their mean)
+PRIMARY = {"tank2d": ["p_rms"], "tank3d": ["p_rms"],
+           "martin_moyce_2d": ["front_rel_rms", "height_rel_rms"],
+           "martin_moyce_3d": ["front_rel_rms", "height_rel_rms"]}
 
 #: Quantile used to locate the surge front and the residual height: the
 #: 99th percentile, so a few splashed particles do not move either.
@@ -62,10 +66,12 @@ HEIGHT_BAND_SPACINGS = 2.0
 
 
 def configs_dir() -> Path:
-    """The shipped scenes (configs/ next to the package)."""
-    import sphsim
+    """The shipped scenes: the package's own scene files (sphsim/scenes/, installed with
+    it; configs/ in the source tree holds the same files), so `sphsim bench --accuracy`
+    works from a pip install."""
+    from ..scene.loader import builtin_scenes_dir
 
-    return Path(sphsim.__file__).resolve().parents[1] / "configs"
+    return builtin_scenes_dir()
 
 
 # ---------------------------------------------------------------------------
