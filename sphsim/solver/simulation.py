@@ -100,9 +100,9 @@ class Simulation:
         lat = lattice_neighbours(self.dim, sc["fluid.h_ratio"])
         self.lattice_neighbours = lat
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
-        self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
-                               int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
-                               phased=phased)
+        self.stepper = self._make_stepper(pos, vel, cap,
+                                          int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8,
+                                          obst, phased)
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -119,6 +119,11 @@ class Simulation:
         self.settle_steps = 0  # steps of settle() before step 0
         # the scene's probes, gauges and forces (probes.py); None: none, nothing compiled
         self.probes = Sampler(sc, self.choices) if sc.probes or sc.gauges or sc.forces else None
+
+    def _make_stepper(self, pos, vel, cap: int, hint: int, obst, phased: bool) -> Stepper:
+        """The stepper of the initial particles (a rank's in parallel/rank.py)."""
+        return Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap, hint,
+                       obst, phased=phased)
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -188,13 +193,17 @@ class Simulation:
 
     # -- running ------------------------------------------------------------
     def emit(self) -> None:
-        m, g, lo = self.scene["fluid.mass"], self.scene["gravity.g"], self.scene["domain.lo"]
         for e in self.emitters:
             for pos, vel in e.due(self.time):
                 k = self.stepper.add_particles(pos, vel, self.next_id)
                 self.next_id += k
-                self._energy_in += (0.5 * m * float((vel[:, :k] ** 2).sum())
-                                    - m * float(((pos[:, :k].T - lo) @ g).sum()))
+                self._energy_in += self.brought_in(pos[:, :k], vel[:, :k])
+
+    def brought_in(self, pos, vel) -> float:
+        """Kinetic + potential energy of emitted particles [J; J/m in 2D] (the energy
+        watch's account)."""
+        m, g, lo = self.scene["fluid.mass"], self.scene["gravity.g"], self.scene["domain.lo"]
+        return 0.5 * m * float((vel ** 2).sum()) - m * float(((pos.T - lo) @ g).sum())
 
     def energy(self) -> float:
         """Kinetic + potential (above domain.lo) + elastic energy of the current state
