@@ -46,6 +46,11 @@ def resume(path, sim) -> Writer:
                              "stopped before its first frame); start it again")
         g = f[f"checkpoint/slot{cur}"]
         st = dict(pos=g["pos"][...], vel=g["vel"][...], ids=g["ids"][...], meta=g["meta"][...])
+        if sim.stepper.carried:
+            if "carried" not in g:
+                raise InputError(f"--resume {p}: the file was not made with solver.scheme = "
+                                 f"'{sim.scene['solver.scheme']}'; give the scene it was made from")
+            st["carried"] = g["carried"][...]
         if st["pos"].dtype != sim.dtype:
             raise InputError(f"--resume {p}: the run used {st['pos'].dtype} but the scene asks "
                              f"for {sim.dtype}; give the same scene")

@@ -137,8 +137,10 @@ class Writer:
         self._parts = {name: f[f"particles/{name}"] for name in fields}
         self._frames = {name: f[f"frames/{name}"] for name in
                         ("time", "step", "wall", "offset", "count")}
+        # (carried: what a scheme keeps over steps, dfsph's; absent in files of other runs)
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
-                        for name in ("pos", "vel", "ids", "meta")} for slot in (0, 1)]
+                        for name in ("pos", "vel", "ids", "meta", "carried")
+                        if name in f[f"checkpoint/slot{slot}"]} for slot in (0, 1)]
         self._current = f["checkpoint/current"]
         # fields stored with shuffle + gzip get their whole chunks compressed here, in
         # threads, and written as they are (the same bytes HDF5's filters would store)
@@ -202,6 +204,10 @@ class Writer:
             g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, 65536))
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(65536,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
+            rows = sum(a.shape[0] for a in sim.stepper.carried)
+            if rows:
+                g.create_dataset("carried", shape=(rows, 0), maxshape=(rows, None), dtype=sdt,
+                                 chunks=(rows, 65536))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
         w = cls(f, p, list(sc["output.fields"]), sc["output.precision"])
         w._tmp = tmp

@@ -71,7 +71,7 @@ FIELDS = ("position", "velocity", "density", "pressure", "id")
 
 # Tables that appear once ([table]) and tables that repeat ([[table]]).
 SINGLE_TABLES = ("scene", "domain", "gravity", "fluid", "kernel", "eos", "forces", "viscosity",
-                 "time", "output", "watch")
+                 "solver", "time", "output", "watch")
 ARRAY_TABLES = ("block", "emitter", "obstacle")
 
 PARAMS: tuple[Param, ...] = (
@@ -185,6 +185,31 @@ PARAMS: tuple[Param, ...] = (
       "Quadratic coefficient of the artificial viscosity (for shocks; usually 0, or 2 alpha "
       "in gas dynamics). With beta > 0 the sound limit of the time step counts 1.2 beta "
       "|v|max too.", lo=0.0, hi=10.0),
+    # solver
+    P("solver", "scheme", "str", "-", "wcsph",
+      "Time-stepping scheme: 'wcsph', weakly compressible (the pressure of the equation of "
+      "state, a step bound to the speed of sound); 'dfsph', divergence-free SPH (Bender & "
+      "Koschier 2015, 2017: the pressure solved for so that the density stays at rest density "
+      "and the velocity field divergence-free, a step bound to the flow speed, solver.cfl; the "
+      "[eos] table then only sets the watch's speed limit). docs/dfsph.md.",
+      choices=("wcsph", "dfsph")),
+    P("solver", "density_tolerance", "float", "%", 0.05,
+      "DFSPH: the constant-density solve iterates until the mean compression of the "
+      "predicted densities, mean max(rho*/rho0 - 1, 0), is at most this many percent.",
+      lo=1e-6, hi=10.0),
+    P("solver", "divergence_tolerance", "float", "%", 0.1,
+      "DFSPH: the divergence-free solve iterates until the mean density change its "
+      "remaining divergence would make over a step at the flow limit, mean max(drho/dt, 0) "
+      "dt / rho0, is at most this many percent.", lo=1e-6, hi=10.0),
+    P("solver", "min_iterations", "int", "-", 2,
+      "DFSPH: iterations the constant-density solve makes at least.", lo=1, hi=1000),
+    P("solver", "max_iterations", "int", "-", 100,
+      "DFSPH: iterations each solve may make; a constant-density solve still above its "
+      "tolerance after them stops the run as unstable (exit 3).", lo=1, hi=100000),
+    P("solver", "cfl", "float", "-", 0.4,
+      "DFSPH: CFL factor of its time step on the flow speed, dt = cfl (h/2) / |v|max (and "
+      "cfl sqrt((h/2) / |a|max), cfl (h/2)^2 / nu), at most time.dt_max.",
+      lo=0.0, hi=1.0, lo_open=True),
     # time
     P("time", "duration", "float", "s", REQUIRED, "Scene time to simulate.", lo=0.0, lo_open=True),
     P("time", "settle", "float", "s", 0.0,
@@ -271,7 +296,7 @@ def reference_markdown() -> str:
         "Generated from `sphsim/scene/params.py` by `sphsim params --markdown`; do not edit by hand.",
         "",
         "A scene is a TOML file. Tables `[scene]`, `[domain]`, `[gravity]`, `[fluid]`, `[kernel]`,",
-        "`[eos]`, `[viscosity]`, `[time]`, `[output]` and `[watch]` appear once; `[[block]]`,",
+        "`[eos]`, `[viscosity]`, `[solver]`, `[time]`, `[output]` and `[watch]` appear once; `[[block]]`,",
         "`[[emitter]]` and `[[obstacle]]` may repeat. Any parameter can be overridden on the command",
         "line with `--set table.key=value` (for repeated tables `--set block.0.lo=[0,0,0]`).",
         "Unknown keys are rejected. 'dim-vector' values have `scene.dim` components; y is up.",

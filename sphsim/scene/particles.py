@@ -46,30 +46,56 @@ def hydrostatic_depth(d, g: float, sc):
     return ((1.0 + a * d) ** e - 1.0) / (a * e)
 
 
-def hydrostatic_start(p: np.ndarray, b: dict, sc) -> np.ndarray:
-    """A block's lattice compressed along gravity to its hydrostatic density (the column at
-    rest before it is released), when it rests on the domain's floor with no velocity and
-    gravity lies along an axis; otherwise p unchanged."""
+def resting(b: dict, sc):
+    """(axis, down, base, H, g) of a block that starts at hydrostatic equilibrium
+    (block.hydrostatic): it rests on the domain's floor with no velocity and gravity lies
+    along an axis; otherwise None."""
     gvec = np.asarray(sc["gravity.g"], float)
     g = float(np.linalg.norm(gvec))
     if not b["hydrostatic"] or g == 0 or any(b["velocity"]):
-        return p
+        return None
     ax = int(np.argmax(np.abs(gvec)))
     if np.count_nonzero(gvec) != 1 or sc["domain.periodic"][ax]:  # (no floor on a periodic axis)
-        return p
+        return None
     down = gvec[ax] < 0
     floor = sc["domain.lo"][ax] if down else sc["domain.hi"][ax]
     base = b["lo"][ax] if down else b["hi"][ax]
-    s = sc["fluid.spacing"]
-    if abs(base - floor) > 1e-9 * max(1.0, abs(floor)) + 1e-6 * s:
-        return p
+    if abs(base - floor) > 1e-9 * max(1.0, abs(floor)) + 1e-6 * sc["fluid.spacing"]:
+        return None
     top = b["hi"][ax] if down else b["lo"][ax]
-    H = abs(top - base)
+    return ax, down, base, abs(top - base), g
+
+
+def hydrostatic_start(p: np.ndarray, b: dict, sc) -> np.ndarray:
+    """A block's lattice compressed along gravity to its hydrostatic density (the column at
+    rest before it is released), when it rests (resting); otherwise p unchanged. An
+    incompressible scheme (solver.scheme = 'dfsph') keeps the lattice: its column at rest
+    holds the hydrostatic pressure at rest density (resting_pressure)."""
+    rest = resting(b, sc)
+    if rest is None or sc["solver.scheme"] == "dfsph":
+        return p
+    ax, down, base, H, g = rest
     zeta = np.abs(p[ax] - base)  # height above the floor on the lattice
     z = hydrostatic_depth(H, g, sc) - hydrostatic_depth(H - zeta, g, sc)
     q = p.copy()
     q[ax] = base + (z if down else -z)
     return q
+
+
+def resting_pressure(sc) -> np.ndarray:
+    """Per initial particle (initial_particles' order), the hydrostatic pressure [Pa]
+    rho0 g depth of a block that starts at rest (resting; 0 for the others): where an
+    incompressible scheme's solve starts."""
+    out = [np.zeros(0)]
+    for b in sc.blocks:
+        p = block_positions(b["lo"], b["hi"], sc["fluid.spacing"], b["jitter"], b["seed"])
+        rest = resting(b, sc)
+        if rest is None:
+            out.append(np.zeros(p.shape[1]))
+        else:
+            ax, down, base, H, g = rest
+            out.append(sc["fluid.rest_density"] * g * np.clip(H - np.abs(p[ax] - base), 0, None))
+    return np.concatenate(out)
 
 
 def initial_particles(sc) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,8 @@ def main() -> None:
     if here != job["package"]:
         sys.exit(f"sphsim.solver.compile_helper: this helper imported the sphsim in {here}, not "
                  f"the one in {job['package']}; nothing compiled")
-    st = Stepper.empty(Choices(*job["ch"]), job["prm"], job["obst"], job["phased"])
+    st = Stepper.empty(Choices(*job["ch"]), job["prm"], job["obst"], job["phased"],
+                       job.get("scheme", "wcsph"))
     units = st.compile_units()
     for name in job["units"]:
         units[name]()

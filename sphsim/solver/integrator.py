@@ -25,7 +25,9 @@ from .grid import NCHUNK
 from ..jit import inline, pjit
 
 WATCH_CAUSES = {1: "non-finite position or velocity", 2: "speed above the limit",
-                3: "density above the limit"}
+                3: "density above the limit", 4: "most compressed where a pressure solve did not "
+                "converge"}
+UNCONVERGED = 4  # (set by the scheme after the pass: dfsph.update)
 
 
 @inline
@@ -123,9 +125,10 @@ def watch_code(ok, v2, rho, vmax2, rhomax):
     return 0
 
 
-def build_update_pass(ch: L.Choices):
+def build_update_pass(ch: L.Choices, kick: bool = True):
     """The update, walls and watch phases in one pass over the particles (the production
-    step)."""
+    step). kick=False: x += v dt only (a scheme whose solve made the velocity: dfsph.py)."""
+    KICK = kick
     DIM = ch.dim
     PER = ch.periodic
     P0, P1, P2 = PER
@@ -174,7 +177,11 @@ def build_update_pass(ch: L.Choices):
                 v2 = z
                 ok = True
                 for a in range(DIM):
-                    x, v = kick_drift(pos[a, i], vel[a, i], acc[i, a], dt)
+                    if KICK:
+                        x, v = kick_drift(pos[a, i], vel[a, i], acc[i, a], dt)
+                    else:
+                        v = vel[a, i]
+                        x = pos[a, i] + v * dt
                     x, v = wall(x, v, lows[a], highs[a], rest, delta, PER[a])
                     if not (np.isfinite(x) and np.isfinite(v)):
                         ok = False

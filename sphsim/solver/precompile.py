@@ -108,7 +108,8 @@ def marker(stepper) -> Path | None:
     # copy of the same sources elsewhere, or reinstalled, has none of this copy's entries
     here = package_folder()
     stamps = tuple((n, (here / n).stat().st_mtime_ns) for n in KERNEL_MODULES)
-    key = repr((tuple(stepper.ch), stepper.dtype.str, stepper.phased, cpu, str(here), stamps))
+    key = repr((tuple(stepper.ch), stepper.dtype.str, stepper.phased, stepper.scheme.name, cpu,
+                str(here), stamps))
     return d / "sphsim-compiled" / hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
@@ -129,7 +130,8 @@ def prepare(stepper) -> dict:
     scratch = stepper.scratch()
     units = scratch.compile_units()
     shares = share(units, k)
-    job = dict(ch=tuple(stepper.ch), prm=stepper.prm, obst=stepper.obst, phased=stepper.phased)
+    job = dict(ch=tuple(stepper.ch), prm=stepper.prm, obst=stepper.obst, phased=stepper.phased,
+               scheme=stepper.scheme.name)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(_cache_dir()), SPHSIM_COMPILE_WORKERS="1")
     # the helper must import this very sphsim: numba keys its cache by the source files'
     # paths, so another copy (a source tree in the working folder, found first by

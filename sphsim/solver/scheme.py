@@ -15,6 +15,7 @@ A new scheme is a new declaration, its own passes, and its own time-step rule
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -32,13 +33,14 @@ class DtLimits:
     sound: float  # s: cfl (h/2) / (c + |v|max) (the acoustic limit of a compressible scheme)
     force: float  # s: cfl sqrt((h/2) / |a|max)
     viscosity: float  # s: cfl (h/2)^2 / nu (inf without viscosity)
+    flow: float = math.inf  # s: cfl (h/2) / |v|max (an incompressible scheme's, dfsph.py)
 
     def smallest(self) -> float:
-        return min(self.sound, self.force, self.viscosity)
+        return min(self.sound, self.force, self.viscosity, self.flow)
 
 
 class Scheme:
-    """The interface of a scheme (wcsph.WCSPH is the one): its phases, the passes it
+    """The interface of a scheme (wcsph.WCSPH, dfsph.DFSPH): its phases, the passes it
     compiles for a set of choices, what each unit of a step runs, and its time step."""
 
     name = ""
@@ -74,6 +76,11 @@ class Scheme:
 
     def dt_limits(self, sim, amax2: float, vmax2: float) -> DtLimits:
         raise NotImplementedError
+
+    def allocate(self, s) -> None:
+        """The arrays the scheme keeps on a stepper s beyond state.py's; s.carried: those of
+        them, (k, capacity) each, that follow the particles through a list build's reorder."""
+        s.carried = ()
 
 
 class Step:

@@ -17,7 +17,7 @@ from . import layout as L
 from ..errors import SceneError, UnstableError
 from ..physics.energy import energy, eos_of
 from .integrator import WATCH_CAUSES
-from ..scene.particles import Emitter, initial_particles, lattice_neighbours
+from ..scene.particles import Emitter, initial_particles, lattice_neighbours, resting_pressure
 from ..scene.loader import Scene
 from .scheme import DtLimits
 from .stepper import Stepper
@@ -82,7 +82,17 @@ class Simulation:
         obst = np.array([[o["lo"], o["hi"]] for o in sc.obstacles], float).reshape(-1, 2, self.dim)
         self.stepper = Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap,
                                int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8, obst,
-                               phased=phased)
+                               phased=phased, scheme=sc["solver.scheme"])
+        if sc["solver.scheme"] == "dfsph":  # its solve starts from a resting block's pressure
+            self.stepper.warm[0, :pos.shape[1]] = resting_pressure(sc) / sc["fluid.rest_density"] ** 2
+        # what an incompressible scheme's solves read (dfsph.py): its tolerances [fractions]
+        # and iteration limits, and the flow limit of a step at rest speeds
+        self.stepper.scene_solver = dict(
+            density_tolerance=sc["solver.density_tolerance"] / 100,
+            divergence_tolerance=sc["solver.divergence_tolerance"] / 100,
+            min_iterations=sc["solver.min_iterations"], max_iterations=sc["solver.max_iterations"])
+        self.stepper.dt_ref_rule = lambda v2: min(self.dt_limits(0.0, v2).smallest(),
+                                                  sc["time.dt_max"])
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -154,7 +164,7 @@ class Simulation:
             mean_neighbours=float(interior.mean()) if interior.size else 0.0,
             max_neighbours=int(interior.max()) if n else 0,
             density_ratio=(float(ratio.mean()), float(ratio.min()), float(ratio.max())) if n else (0, 0, 0),
-            dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity,
+            dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity, dt_flow=lim.flow,
             dt=fixed if fixed > 0 else min(lim.smallest(), self.scene["time.dt_max"]),
             adaptive=fixed <= 0, frames=frames,
             output_bytes=int(frames * (n + n_end) / 2 * per_particle),
@@ -228,7 +238,14 @@ class Simulation:
                   if np.any(flags == c)}
         ids = s.ids[bad][:10].tolist()
         speed = float(np.sqrt((s.vel[:, bad] ** 2).sum(0)).max()) if bad.size else 0.0
-        if self._collapse is not None and not bad.size:
+        fail = getattr(s, "solver", {}).get("failure")
+        if fail is not None:
+            causes = {f"the {fail['kind']} solve did not converge in {fail['iterations']} "
+                      f"iterations (mean compression {100 * fail['error']:.3g} %, "
+                      f"solver.density_tolerance {100 * fail['tolerance']:.3g} %; "
+                      f"solver.max_iterations {self.scene['solver.max_iterations']}); the most "
+                      "compressed": int(bad.size)}
+        elif self._collapse is not None and not bad.size:
             causes = {f"adaptive time step collapsed to {self._collapse:.3g} s (below time.dt_min)": n}
         elif self._energy_fail is not None and not bad.size:
             why = ("" if self.scene["kernel.gradient"] == "density" else
@@ -239,7 +256,8 @@ class Simulation:
                       f"= {self.scene['watch.max_energy_growth']:g}: the scheme is creating "
                       f"energy{why}": n}
         cause = "; ".join(f"{k}: {v} particle(s)" for k, v in causes.items())
-        hint = ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
+        hint = ("raise solver.max_iterations, loosen solver.density_tolerance, or take smaller "
+                "steps (lower solver.cfl or time.dt_max)") if fail is not None else ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
                 "equation of state (raise eos.sound_speed or eos.k) if the fluid compresses, a "
                 "softer one if particles are flung out, or a finer resolution (smaller fluid.spacing)")
         lim = (f"limits: speed {self.scene['watch.max_speed']:g} x c = "
@@ -329,8 +347,11 @@ class Simulation:
         meta = [self.time, self.steps, n, self.frames, self.next_frame, self.next_id]
         for e in self.emitters:
             meta += e.get_state()
-        return dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
-                    meta=np.array(meta, np.float64))
+        st = dict(pos=s.pos[:, :n].copy(), vel=s.vel[:, :n].copy(), ids=s.ids[:n].copy(),
+                  meta=np.array(meta, np.float64))
+        if s.carried:  # what the scheme carries over steps (dfsph: its solves' warm start)
+            st["carried"] = np.concatenate([a[:, :n] for a in s.carried])
+        return st
 
     def set_state(self, st: dict) -> None:
         s = self.stepper
@@ -338,6 +359,10 @@ class Simulation:
         n = int(meta[2])
         s.n = n
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
+        k = 0
+        for a in s.carried:
+            a[:, :n] = st["carried"][k:k + a.shape[0]]
+            k += a.shape[0]
         s.stale = True
         self.time, self.steps, self.frames = float(meta[0]), int(meta[1]), int(meta[3])
         self.next_frame, self.next_id = float(meta[4]), int(meta[5])

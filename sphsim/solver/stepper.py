@@ -26,9 +26,10 @@ from . import chunks, grid, precompile, search
 from . import layout as L
 from .scheme import Step
 from .state import Cells, Lists, Particles
+from .dfsph import DFSPH
 from .wcsph import WCSPH
 
-SCHEMES = {WCSPH.name: WCSPH()}
+SCHEMES = {WCSPH.name: WCSPH(), DFSPH.name: DFSPH()}
 ROW_ROOM = 1.15  # the neighbour list is allocated with this much room over its rows ...
 ROW_SHRINK = 0.6  # ... and reallocated smaller when they fill less than this of it
 
@@ -104,6 +105,7 @@ class Stepper:
         self.obst = np.ascontiguousarray(obstacles, dtype=dt).reshape(-1, 2, dim)
         self.phased = phased
         self.scheme = SCHEMES[scheme]
+        self.scheme.allocate(self)
         self.passes = compiled_passes(ch, phased, scheme)
         self.phases = self.scheme.units(phased)
         run = self.scheme.run(phased)
@@ -194,8 +196,8 @@ class Stepper:
         # buffers. The positions last: their new order stays in the packed rows' position
         # slots, where the list density reads them (layout.vector_density)
         dim = self.ch.dim
-        for arr in (self.vel, self.pos):
-            scratch = self.particles.packed[:, :dim].T
+        for arr in (*self.carried, self.vel, self.pos):
+            scratch = self.particles.packed[:, :arr.shape[0]].T
             grid.gather_vec(arr, self.perm, n, scratch)
             arr[:, :n] = scratch[:, :n]
         iscratch = self.lists.entries[: 2 * n].view(np.int64)  # (at least 2 capacity entries)
