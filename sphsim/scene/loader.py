@@ -303,6 +303,11 @@ def _resolve(sc: Scene) -> None:
     for a in range(dim):
         if hi[a] <= lo[a]:
             raise fail("[domain] hi", f"hi[{a}] = {hi[a]:g} must be above lo[{a}] = {lo[a]:g}")
+    if v["solver.scheme"] == "dfsph" and v["forces.pressure"] != "variational":
+        # (its solve reads the packed rows' pressure term as p / rho^2)
+        raise fail("[forces] pressure", f"'{v['forces.pressure']}' cannot be used with "
+                   "solver.scheme = 'dfsph': its pressure solve is built on the 'variational' "
+                   "form. Set forces.pressure = 'variational' (the default) or leave it out.")
     s = v["fluid.spacing"]
     if v["fluid.h"] is None:
         v["fluid.h"] = v["fluid.h_ratio"] * s

@@ -50,7 +50,7 @@ def test_watch_codes():
     assert I.watch_code.py_func(False, 1.0, 1000.0, 4.0, 3000.0) == 1
     assert I.watch_code.py_func(True, 9.0, 1000.0, 4.0, 3000.0) == 2
     assert I.watch_code.py_func(True, 1.0, 4000.0, 4.0, 3000.0) == 3
-    assert set(I.WATCH_CAUSES) == {1, 2, 3}
+    assert set(I.WATCH_CAUSES) == {1, 2, 3, I.UNCONVERGED}  # (4: set by a scheme, dfsph.update)
 
 
 def test_the_phased_update_walls_and_watch_equal_the_fused_pass():
