@@ -56,8 +56,10 @@ def summary_text(sim, s: dict, out) -> str:
         f"density    rho/rho0 mean {r[0]:.4f}, min {r[1]:.4f}, max {r[2]:.4f} "
         f"(rho0 = {sc['fluid.rest_density']:.6g} kg/m^{sim.dim})",
         f"sound      c = {sim.c:.4g} m/s ({sc['eos.model']} EOS)",
-        f"dt limits  sound {s['dt_sound']:.3g} s, force {s['dt_force']:.3g} s, viscosity "
-        f"{s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, {dt_word}",
+        f"dt limits  {'sound' if sc['solver.scheme'] == 'wcsph' else 'flow'} "
+        f"{s['dt_sound'] if sc['solver.scheme'] == 'wcsph' else s['dt_flow']:.3g} s, force "
+        f"{s['dt_force']:.3g} s, viscosity {s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, "
+        f"{dt_word}" + ("" if sc["solver.scheme"] == "wcsph" else f" ({sc['solver.scheme']})"),
         f"output     {out}: {s['frames']} frames every {sc['output.interval']:g} s, about "
         f"{human_bytes(s['output_bytes'])} before compression; solver memory "
         f"{human_bytes(s['memory_bytes'])}",
@@ -93,7 +95,11 @@ class Progress:
         self.last = now
         sps = (sim.steps - self.s0) / max(now - self.t0, 1e-9)
         self.bar.n = round(min(sim.time, self.bar.total), 6)
-        self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s", refresh=False)
+        sv = getattr(sim.stepper, "solver", None)  # a pressure-solving scheme's last step
+        its = (f", {sv['iterations']}+{sv['divergence_iterations']} iterations"
+               if sv is not None and sim.stepper.scheme.name != "wcsph" else "")
+        self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s{its}",
+                                 refresh=False)
         self.bar.refresh()
 
     def close(self) -> None:

@@ -143,6 +143,10 @@ class Run:
         self.walls = np.asarray(table["wall"][:n], dtype=np.float64)
         self.offsets = np.asarray(table["offset"][:n], dtype=np.int64)
         self.counts = np.asarray(table["count"][:n], dtype=np.int64)
+        # a pressure-solving scheme's per-frame figures (empty for other runs and old files)
+        self.solver = {name: np.asarray(frames[name][:n], dtype=np.float64) for name in
+                       ("iterations", "divergence_iterations", "density_error",
+                        "divergence_error") if name in frames}
 
     # -- status ------------------------------------------------------------
 

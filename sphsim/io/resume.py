@@ -62,7 +62,7 @@ def resume(path, sim) -> Writer:
         frames = sim.frames
         fr = f["frames"]
         rows = int(fr["offset"][frames - 1] + fr["count"][frames - 1]) if frames else 0
-        for name in ("time", "step", "wall", "offset", "count"):
+        for name in fr:  # (time, step, wall, offset, count, and a solver's figures)
             fr[name].resize((frames,))
         fields = list(f["particles"].keys())
         for name in fields:

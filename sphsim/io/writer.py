@@ -125,6 +125,11 @@ def _pool():
     return _POOL
 
 
+# per-frame figures of a pressure-solving scheme (Simulation.solver_stats), written before
+# /frames/time (which completes a frame)
+SOLVER_FRAMES = ("iterations", "divergence_iterations", "density_error", "divergence_error")
+
+
 class Writer:
     """Writes one run. Use `create` for a new file or `resume` to continue one."""
 
@@ -135,8 +140,10 @@ class Writer:
         # the datasets a frame writes, looked up once (h5py lookups are slow); create and
         # resume make the writer once the file holds them
         self._parts = {name: f[f"particles/{name}"] for name in fields}
+        # (the solver's per-frame figures: a pressure-solving scheme's runs only)
         self._frames = {name: f[f"frames/{name}"] for name in
-                        ("time", "step", "wall", "offset", "count")}
+                        ("time", "step", "wall", "offset", "count") + SOLVER_FRAMES
+                        if name in f["frames"]}
         # (carried: what a scheme keeps over steps, dfsph's; absent in files of other runs)
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
                         for name in ("pos", "vel", "ids", "meta", "carried")
@@ -189,8 +196,9 @@ class Writer:
         f.create_dataset("domain/hi", data=np.asarray(sc["domain.hi"], float))
         f.create_dataset("obstacles", data=np.array([[o["lo"], o["hi"]] for o in sc.obstacles],
                                                     float).reshape(-1, 2, dim))
+        solver = SOLVER_FRAMES if sim.solver_stats() is not None else ()
         for name, dt in (("time", "f8"), ("step", "i8"), ("wall", "f8"), ("offset", "i8"),
-                         ("count", "i8")):
+                         ("count", "i8")) + tuple((s, "f8") for s in solver):
             f.create_dataset(f"frames/{name}", shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
         for name in sc["output.fields"]:
             shape = _fields_shape(name, dim)
@@ -250,8 +258,10 @@ class Writer:
                 else:
                     ds[off:off + n] = data[name]
                 ds.flush()
-            for name, val in (("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
-                              ("offset", off), ("count", n), ("time", sim.time)):
+            stats = sim.solver_stats() or {}
+            for name, val in ([(s, stats[s]) for s in SOLVER_FRAMES if s in fr] +
+                              [("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
+                               ("offset", off), ("count", n), ("time", sim.time)]):
                 ds = fr[name]
                 ds.resize((k + 1,))
                 ds[k] = val

@@ -51,6 +51,7 @@ WARM_START = (1.0, 0.5)
 # the Jacobi iteration's relaxation: at 1 (the exact diagonal, alpha) the iterations of a
 # 40-layer resting tank diverged; at 0.5 (IISPH's) they converge (docs/dfsph.md)
 RELAX = 0.5
+WALL_RELAX = 0.25
 
 
 @jit
@@ -212,10 +213,21 @@ def build_solve_pass(ch: L.Choices, MODE: int):
                             else:
                                 e = W[i, 0]
                             q0 = warm[WARM, i]
-                            qn = max(q0 + RELAX * alpha[i] * e * scale, z)
+                            om = RELAX
+                            if MIRROR:
+                                # near a wall i pushes a neighbour j twice (the pair, and
+                                # j's ghost of i), which alpha does not count: there the
+                                # iterations overshot and rang (a corner flung particles out)
+                                om = WALL_RELAX if ng[i] > 0 else RELAX
+                            qn = max(q0 + om * alpha[i] * e * scale, z)
                             pk[i, ST] = qn - q0
                             warm[WARM, i] = qn
-                            acc += np.float64(max(e, z))
+                            # the residual of the complementarity problem (q >= 0, e <= 0,
+                            # q e = 0): a compression anywhere, an expansion where a
+                            # pressure acts (counting compression only, a solve that pushed
+                            # too hard from its warm start stopped at once, and a resting
+                            # tank gained energy)
+                            acc += np.float64(abs(e) if qn > z else max(e, z))
                     sums[t] = acc
         total = 0.0
         for t in range(chunk_tasks(nchunk, NC - 1, NC)):

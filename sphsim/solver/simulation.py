@@ -107,6 +107,8 @@ class Simulation:
         self._energy_fail: float | None = None
         self._eos: dict | None = None  # metrics.eos_of, for the energy watch
         self.settle_steps = 0  # steps of settle() before step 0
+        self._solver_sum = np.zeros(4)  # a scheme's solves since the last frame (solver_stats)
+        self._solver_steps = 0
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -223,6 +225,11 @@ class Simulation:
         self.time += dt
         self.steps += 1
         self.last_dt = dt
+        sv = getattr(self.stepper, "solver", None)
+        if sv is not None and self.stepper.scheme.name != "wcsph":
+            self._solver_sum += (sv["iterations"], sv["divergence_iterations"],
+                                 sv["density_error"], sv["divergence_error"])
+            self._solver_steps += 1
         if not nbad and self._collapse is None:
             self._watch_energy()
         if nbad or self._collapse is not None or self._energy_fail is not None:
@@ -328,6 +335,17 @@ class Simulation:
         self.settle_steps = steps
         return steps
 
+    SOLVER_STATS = ("iterations", "divergence_iterations", "density_error", "divergence_error")
+
+    def solver_stats(self) -> dict | None:
+        """A pressure-solving scheme's means over the steps since the last frame (dfsph.py):
+        iterations of the constant-density and the divergence solves, and their final errors
+        (fractions of rho0); None for a scheme without solves."""
+        if self.stepper.scheme.name == "wcsph":
+            return None
+        k = max(self._solver_steps, 1)
+        return dict(zip(self.SOLVER_STATS, (self._solver_sum / k).tolist()))
+
     def _frame(self, writer, failed: bool = False) -> None:
         if not failed:
             self.frames += 1
@@ -340,6 +358,8 @@ class Simulation:
         t0 = time.perf_counter()
         writer.write_frame(self, failed=failed)
         self.wall_output += time.perf_counter() - t0
+        self._solver_sum[:] = 0.0
+        self._solver_steps = 0
 
     # -- exact state for checkpoints and --resume ---------------------------
     def get_state(self) -> dict:

@@ -157,3 +157,26 @@ def test_a_tank_at_rest_stays_at_rest_with_the_hydrostatic_pressure():
     assert np.abs(s.vel[:, :n]).max() < 0.01 * np.sqrt(9.81 * 0.2)
     bottom = s.pos[1, :n] < 0.01
     assert s.prs[:n][bottom].mean() == pytest.approx(1000 * 9.81 * 0.2, rel=0.05)
+
+
+def test_each_frame_stores_the_solves_iterations_and_errors(tmp_path):
+    # /frames/iterations etc. (docs/output-format.md): frame k's means over the steps since
+    # frame k - 1; a WCSPH file has none and reads as before
+    import sphsim
+
+    t = tank(2)
+    out = tmp_path / "d.h5"
+    sphsim.run(parse_scene(toml_text(t), "d.toml"), str(out), overwrite=True)
+    with sphsim.open_run(str(out)) as run:
+        sv = run.solver
+        assert set(sv) == {"iterations", "divergence_iterations", "density_error",
+                           "divergence_error"}
+        assert len(sv["iterations"]) == run.n_frames == 4
+        assert (sv["iterations"][1:] >= 2).all()  # solver.min_iterations
+        assert (sv["density_error"][1:] <= 5e-3).all()  # the tolerance, 0.5 %
+        assert (sv["density_error"][1:] > 0).all()
+    t["solver"] = {"scheme": "wcsph"}
+    out2 = tmp_path / "w.h5"
+    sphsim.run(parse_scene(toml_text(t), "w.toml"), str(out2), overwrite=True)
+    with sphsim.open_run(str(out2)) as run:
+        assert run.solver == {} and run.n_frames == 4
