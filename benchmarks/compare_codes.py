@@ -78,7 +78,12 @@ def worker_sphsim(n: int, steps: int, threads: int | None) -> dict:
                 setup_s=row["first_step_s"])
 
 
-def worker_splishsplash(n: int, method: str, sim_time: float, warm: int) -> dict:
+def _splishsplash(n: int, method: str, sim_time: float, on_step=None, dt: float = 0.0):
+    """SPlisHSPlasH's stock DamBreakModel with the particle radius set so that its fluid block
+    holds about n particles, run to sim_time with `method`; on_step(sph) after every step;
+    dt > 0: a fixed step (its CFL rule on the flow speed otherwise, which for WCSPH ignores
+    the speed of sound). Returns (stamps [(wall, sim time)] after each step, particles, total
+    wall s)."""
     import time
 
     import pysplishsplash as sph
@@ -94,6 +99,8 @@ def worker_splishsplash(n: int, method: str, sim_time: float, warm: int) -> dict
         vol *= (b - a) * s
     scene["Configuration"]["particleRadius"] = 0.5 * (vol / n) ** (1 / 3)
     scene["Configuration"]["simulationMethod"] = {"WCSPH": 0, "DFSPH": 4}[method]
+    if dt > 0:
+        scene["Configuration"].update(cflMethod=0, timeStepSize=dt)
     tmp = Path(tempfile.mkdtemp(prefix="sphsim-cmp-"))
     try:
         (tmp / "Scenes").mkdir()
@@ -109,6 +116,8 @@ def worker_splishsplash(n: int, method: str, sim_time: float, warm: int) -> dict
             stamps.append((time.perf_counter(), sph.TimeManager.getCurrent().getTime()))
             if not count:
                 count.append(sph.Simulation.getCurrent().getFluidModel(0).numActiveParticles())
+            if on_step is not None:
+                on_step(sph)
 
         base.setTimeStepCB(cb)
         t0 = time.perf_counter()
@@ -116,11 +125,131 @@ def worker_splishsplash(n: int, method: str, sim_time: float, warm: int) -> dict
         total = time.perf_counter() - t0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return stamps, (count[0] if count else None), total
+
+
+def worker_splishsplash(n: int, method: str, sim_time: float, warm: int) -> dict:
+    stamps, particles, total = _splishsplash(n, method, sim_time)
     ms, rate, dt = _median_step(stamps, warm)
-    return dict(code="SPlisHSPlasH", method=method, particles=count[0] if count else None,
+    return dict(code="SPlisHSPlasH", method=method, particles=particles,
                 ms_per_step=ms, dt=dt,
                 sim_s_per_wall_s=rate, steps=len(stamps), total_s=total,
                 threads=int(os.environ.get("OMP_NUM_THREADS", "0")) or None)
+
+
+# -- the cube dam break (configs/cube_dambreak.toml) in every code: --scene cube --------------
+
+FRONT_TIMES = (0.2, 0.4, 0.6, 0.8)  # s: where each code's front (largest x) is reported
+CUBE_N = 10_648  # 22^3, the scene's particles
+WCSPH_DT = 0.000245  # s: sphsim WCSPH's step on the cube (c = 45 m/s), for SPlisHSPlasH WCSPH
+
+
+def _cube_row(code, method, stamps, fronts, errs, particles, wall):
+    """The row of a cube run: wall s to the end, median ms/step, mean dt, mean density error,
+    the fronts [m from the back wall]."""
+    import statistics
+
+    dw = [b[0] - a[0] for a, b in zip(stamps, stamps[1:])]
+    steps = len(stamps)
+    return dict(code=code, method=method, particles=particles, wall_s=wall, steps=steps,
+                ms_per_step=1e3 * statistics.median(dw) if dw else None,
+                mean_dt=stamps[-1][1] / steps if steps else None,
+                mean_density_error=sum(errs) / len(errs) if errs else None,
+                fronts={str(t): fronts.get(t) for t in FRONT_TIMES}, t_end=stamps[-1][1])
+
+
+def worker_cube_sphsim(scheme: str, until: float, threads: int | None) -> dict:
+    """sphsim on configs/cube_dambreak[_dfsph].toml to `until`: the steps timed one by one
+    (the compile before them excluded); the density error mean max(rho/rho0 - 1, 0) of the
+    summed densities every 10 steps (both schemes: the same measure)."""
+    import time
+
+    import numba
+    import numpy as np
+
+    from sphsim.errors import UnstableError
+    from sphsim.scene.loader import load_scene
+    from sphsim.solver.simulation import Simulation
+
+    if threads:
+        numba.set_num_threads(threads)
+    cfg = Path(__file__).resolve().parents[1] / "configs" / (
+        "cube_dambreak_dfsph.toml" if scheme == "dfsph" else "cube_dambreak.toml")
+    sc = load_scene(cfg, [f"time.duration={until}"])
+    sim = Simulation(sc)
+    sim.summary()  # (compiles the passes)
+    rho0 = sc["fluid.rest_density"]
+    st = sim.stepper
+    stamps, errs, fronts, nxt, failed = [], [], {}, 0, None
+    t0 = time.perf_counter()
+    try:
+        while sim.time < until * (1 - 1e-12):
+            sim.advance()
+            stamps.append((time.perf_counter(), sim.time))
+            if sim.steps % 10 == 0:
+                errs.append(float(np.maximum(st.rho[:st.n] / rho0 - 1, 0).mean()))
+            while nxt < len(FRONT_TIMES) and sim.time >= FRONT_TIMES[nxt] - 1e-9:
+                fronts[FRONT_TIMES[nxt]] = float(st.pos[0, :st.n].max())
+                nxt += 1
+    except UnstableError as e:
+        failed = str(e)[:300]
+    row = _cube_row("sphsim", scheme.upper(), [(w - t0, t) for w, t in stamps], fronts, errs,
+                    st.n, time.perf_counter() - t0)
+    row.update(threads=numba.get_num_threads(), failed=failed)
+    return row
+
+
+def worker_cube_splishsplash(method: str, until: float) -> dict:
+    """SPlisHSPlasH's DamBreakModel at 10,648 particles: its box is centred on x = 0 (the
+    back wall at x = -2), so the fronts are its largest x + 2; the density error the same
+    measure as sphsim's, from its densities every 10 steps."""
+    import numpy as np
+
+    errs, fronts, nxt = [], {}, [0]
+
+    def on_step(sph):
+        fm = sph.Simulation.getCurrent().getFluidModel(0)
+        t = sph.TimeManager.getCurrent().getTime()
+        k = on_step.k = getattr(on_step, "k", 0) + 1
+        want = nxt[0] < len(FRONT_TIMES) and t >= FRONT_TIMES[nxt[0]] - 1e-9
+        if k % 10 and not want:
+            return
+        m = fm.numActiveParticles()
+        if k % 10 == 0:
+            rho = np.array([fm.getDensity(i) for i in range(m)])
+            errs.append(float(np.maximum(rho / fm.getDensity0() - 1, 0).mean()))
+        if want:
+            fronts[FRONT_TIMES[nxt[0]]] = max(fm.getPosition(i)[0] for i in range(m)) + 2.0
+            nxt[0] += 1
+
+    # WCSPH at sphsim WCSPH's step on this scene (its CFL rule would take 0.005 s, unstable)
+    stamps, particles, total = _splishsplash(CUBE_N, method, until, on_step,
+                                             dt=WCSPH_DT if method == "WCSPH" else 0.0)
+    # (the wall time from the first step on: its run() first builds the walls' volume maps)
+    t0 = stamps[0][0] - (stamps[1][0] - stamps[0][0] if len(stamps) > 1 else 0.0)
+    return _cube_row("SPlisHSPlasH", method, [(w - t0, t) for w, t in stamps], fronts, errs,
+                     particles, total)
+
+
+def cube_table(results) -> str:
+    def f(v, fmt):
+        return format(v, fmt) if v is not None else "-"
+
+    lines = ["| code | threads | t reached [s] | wall [s] | ms/step | mean dt [s] | mean density "
+             "error [%] | front 0.2 / 0.4 / 0.6 / 0.8 s [m] |", "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        if "error" in r:
+            lines.append(f"| {r.get('code', '?')} {r.get('method', '')} | | failed: {r['error'][:80]} |"
+                         " | | | | |")
+            continue
+        fr = " / ".join(f(r["fronts"].get(str(t)), ".3f") for t in FRONT_TIMES)
+        err = r.get("mean_density_error")
+        note = " (unstable: stopped)" if r.get("failed") else ""
+        lines.append(f"| {r['code']} {r['method']} | {r.get('threads') or '-'} | "
+                     f"{f(r.get('t_end'), '.3f')}{note} | {f(r.get('wall_s'), '.1f')} | "
+                     f"{f(r.get('ms_per_step'), '.2f')} | {f(r.get('mean_dt'), '.3g')} | "
+                     f"{f(100 * err if err is not None else None, '.3f')} | {fr} |")
+    return "\n".join(lines)
 
 
 def worker_pysph(n: int, sim_time: float, warm: int) -> dict:
@@ -236,12 +365,22 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="also write the results here")
     ap.add_argument("--fill", type=Path, action="append", default=[],
                     help="fill the <!-- bench:codes --> block of this file (e.g. benchmarks/README.md)")
+    ap.add_argument("--scene", choices=("resized", "cube"), default="resized",
+                    help="resized: the built-in dam break resized to --particles (per-step cost); "
+                    "cube: configs/cube_dambreak.toml, SPlisHSPlasH's DamBreakModel geometry at "
+                    "10,648 particles, in sphsim WCSPH and DFSPH and SPlisHSPlasH WCSPH and "
+                    "DFSPH, to --until (wall time, ms/step, mean dt, density error, fronts)")
+    ap.add_argument("--until", type=float, default=1.0, help="--scene cube: scene seconds")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
 
     if a.worker:
         kind, rest = a.worker[0], a.worker[1:]
-        if kind == "sphsim":
+        if kind == "cube_sphsim":
+            out = worker_cube_sphsim(rest[0], float(rest[1]), int(rest[2]) if rest[2] != "-" else None)
+        elif kind == "cube_splishsplash":
+            out = worker_cube_splishsplash(rest[0], float(rest[1]))
+        elif kind == "sphsim":
             out = worker_sphsim(int(rest[0]), int(rest[1]) if rest[1] != "-" else None,
                                 int(rest[2]) if rest[2] != "-" else None)
         elif kind == "splishsplash":
@@ -256,6 +395,8 @@ def main(argv=None) -> int:
         env["OMP_NUM_THREADS"] = str(a.threads)
         env["NUMBA_NUM_THREADS"] = str(max(a.threads, 1))
     results, skipped = [], []
+    if a.scene == "cube":
+        return main_cube(a, env)
     print(f"dam break, about {a.particles:,} particles, "
           f"{a.threads or os.cpu_count()} thread(s)", file=sys.stderr)
     results.append(run_worker(sys.executable, ["sphsim", str(a.particles), str(a.steps or "-"),
@@ -323,6 +464,35 @@ def main(argv=None) -> int:
     if a.json:
         a.json.write_text(json.dumps(dict(particles=a.particles, threads=a.threads, results=results,
                                           skipped=skipped), indent=1))
+    return 0
+
+
+def main_cube(a, env) -> int:
+    """--scene cube: every code on the one scene, each in its own process."""
+    results = []
+    for scheme in ("wcsph", "dfsph"):
+        print(f"running sphsim {scheme} to t = {a.until} s ...", file=sys.stderr)
+        results.append(run_worker(sys.executable, ["cube_sphsim", scheme, str(a.until),
+                                                   str(a.threads or "-")], env, a.timeout))
+    pre = gl_preload()
+    senv = dict(env)
+    if pre:
+        senv["LD_PRELOAD"] = ":".join(x for x in (pre, env.get("LD_PRELOAD")) if x)
+    if has_module(a.python, "pysplishsplash", senv):
+        for method in ("DFSPH", "WCSPH"):
+            print(f"running SPlisHSPlasH {method} to t = {a.until} s ...", file=sys.stderr)
+            r = run_worker(a.python, ["cube_splishsplash", method, str(a.until)], senv, a.timeout)
+            r.setdefault("code", "SPlisHSPlasH")
+            r.setdefault("method", method)
+            r.setdefault("threads", a.threads)
+            results.append(r)
+    else:
+        print(f"skipped: SPlisHSPlasH: pysplishsplash is not importable by {a.python} "
+              "(pip install pysplishsplash)", file=sys.stderr)
+    print(cube_table(results))
+    if a.json:
+        a.json.write_text(json.dumps(dict(scene="cube", until=a.until, threads=a.threads,
+                                          results=results), indent=1))
     return 0
 
 
