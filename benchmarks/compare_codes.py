@@ -151,7 +151,7 @@ def _cube_row(code, method, stamps, fronts, errs, particles, wall):
 
     dw = [b[0] - a[0] for a, b in zip(stamps, stamps[1:])]
     steps = len(stamps)
-    return dict(code=code, method=method, particles=particles, wall_s=wall, steps=steps,
+    return dict(code=code, method=method, particles=int(particles), wall_s=wall, steps=steps,
                 ms_per_step=1e3 * statistics.median(dw) if dw else None,
                 mean_dt=stamps[-1][1] / steps if steps else None,
                 mean_density_error=sum(errs) / len(errs) if errs else None,
@@ -219,7 +219,7 @@ def worker_cube_splishsplash(method: str, until: float) -> dict:
             rho = np.array([fm.getDensity(i) for i in range(m)])
             errs.append(float(np.maximum(rho / fm.getDensity0() - 1, 0).mean()))
         if want:
-            fronts[FRONT_TIMES[nxt[0]]] = max(fm.getPosition(i)[0] for i in range(m)) + 2.0
+            fronts[FRONT_TIMES[nxt[0]]] = float(max(fm.getPosition(i)[0] for i in range(m))) + 2.0
             nxt[0] += 1
 
     # WCSPH at sphsim WCSPH's step on this scene (its CFL rule would take 0.005 s, unstable)
