@@ -1256,7 +1256,7 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
     sphsim bench --accuracy --plot pareto.png
     """
     from ..console import fail
-    from ..errors import SphsimError
+    from ..errors import InputError, SphsimError
     from ..scene.loader import load_scene
 
     for p, what in ((csv_path, "--csv"), (json_path, "--json"), (plot_path, "--plot")):
@@ -1275,6 +1275,12 @@ def bench_command(counts, scene, overrides, steps, min_time, start_time, repeat,
             return
         base = load_scene(scene, list(overrides) + ([f"scene.precision={precision!r}".replace("'", '"')]
                                                      if precision else []))
+        if base["solver.scheme"] != "wcsph":
+            # (its tables are WCSPH's phases: another scheme's would print wrong breakdowns)
+            raise InputError(f"{base.source}: sphsim bench times the WCSPH scheme's phases; "
+                             f"solver.scheme = '{base['solver.scheme']}' has no breakdown here "
+                             "yet. Time it with `sphsim run` (its summary gives ms/step) or "
+                             "benchmarks/compare_codes.py --scene cube")
         jit = warm_up(base, min(200, counts[0]), phases)
         log(f"bench: JIT: first step {jit['production_s']:.2f} s (production passes)"
             + (f", {jit['phased_s']:.2f} s (phased passes)" if phases else "")

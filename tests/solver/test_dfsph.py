@@ -180,3 +180,11 @@ def test_each_frame_stores_the_solves_iterations_and_errors(tmp_path):
     sphsim.run(parse_scene(toml_text(t), "w.toml"), str(out2), overwrite=True)
     with sphsim.open_run(str(out2)) as run:
         assert run.solver == {} and run.n_frames == 4
+
+
+def test_bench_refuses_a_dfsph_scene_rather_than_print_wcsphs_breakdown(tmp_path, cli):
+    scene = write_scene(tmp_path / "s.toml", tank(2))
+    res = cli("bench", "--scene", str(scene), "--particles", "400", "--repeat", "1")
+    assert res.exit_code == 2
+    assert "solver.scheme = 'dfsph' has no breakdown here yet" in res.output
+    assert "Traceback" not in res.output
