@@ -142,8 +142,8 @@ def test_float32_runs_and_keeps_its_precision():
     assert np.isfinite(sim.stepper.pos[:, :sim.n]).all()
 
 
-@pytest.mark.xfail(strict=True, reason="measured: the 2D tank does not stay at rest under DFSPH "
-                   "yet (velocities grow to 0.4 m/s by 0.08 s at dt 4 ms; issue 19's report)")
+@pytest.mark.xfail(strict=True, reason="a resting tank does not hold still under DFSPH yet: its "
+                   "density solve stops converging within 0.2 s (docs/dfsph.md, measured)")
 def test_a_tank_at_rest_stays_at_rest_with_the_hydrostatic_pressure():
     # 0.5 s at rest: the solve holds the density within its tolerance, the velocities stay
     # below 1 % of sqrt(g H) (a fluid at rest), and the bottom layer's pressure is rho g H
@@ -188,3 +188,24 @@ def test_bench_refuses_a_dfsph_scene_rather_than_print_wcsphs_breakdown(tmp_path
     assert res.exit_code == 2
     assert "solver.scheme = 'dfsph' has no breakdown here yet" in res.output
     assert "Traceback" not in res.output
+
+
+def test_periodic_axes_obstacles_and_emitters_run_under_dfsph():
+    # a 2D channel periodic along x, an obstacle box above the water, a stream poured on it: the
+    # same lists, update pass and emitters as WCSPH's; after 0.06 s the emitter has added
+    # particles, none sits inside the obstacle, and every value is finite
+    t = tank(2)
+    t["domain"]["periodic"] = [True, False]
+    t["obstacle"] = [{"lo": [0.08, 0.15], "hi": [0.12, 0.2]}]
+    t["block"] = [{"lo": [0.0, 0.0], "hi": [0.2, 0.1]}]
+    t["emitter"] = [{"position": [0.1, 0.25], "direction": [0.0, -1.0], "speed": 1.0,
+                     "radius": 0.02, "max_particles": 200}]
+    sim = sim_of(t)
+    n0 = sim.n
+    sim.run()
+    s, n = sim.stepper, sim.n
+    assert n > n0
+    assert np.isfinite(s.pos[:, :n]).all() and np.isfinite(s.vel[:, :n]).all()
+    x, y = s.pos[0, :n], s.pos[1, :n]
+    assert not np.any((x > 0.08) & (x < 0.12) & (y > 0.15) & (y < 0.2))
+    assert (x >= 0).all() and (x < 0.2).all()  # wrapped on the periodic axis

@@ -49,7 +49,8 @@ def test_share_gives_every_part_once_in_balanced_shares(names, k):
 def test_the_marker_follows_the_sources_place_and_times(tmp_path, monkeypatch):
     # numba keys its cache entries by the source files' paths and modification times, so a
     # marker must not say "cached" for a copy of the same sources elsewhere, or reinstalled
-    st = SimpleNamespace(ch=(3, 1, 0), dtype=np.dtype(np.float32), phased=False)
+    st = SimpleNamespace(ch=(3, 1, 0), dtype=np.dtype(np.float32), phased=False,
+                         scheme=SimpleNamespace(name="wcsph"))
     here = precompile.marker(st)
     assert here is not None and here == precompile.marker(st)
     copy = tmp_path / "sphsim"
