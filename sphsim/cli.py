@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from .version import __version__
-from .console import HELP, fail, friendly, shown
+from .console import HELP, fail, friendly, note, shown
 from .errors import InputError, OutputError, UnstableError
 
 
@@ -59,8 +59,10 @@ def summary_text(sim, s: dict, out) -> str:
         f"density    rho/rho0 mean {r[0]:.4f}, min {r[1]:.4f}, max {r[2]:.4f} "
         f"(rho0 = {sc['fluid.rest_density']:.6g} kg/m^{sim.dim})",
         f"sound      c = {sim.c:.4g} m/s ({sc['eos.model']} EOS)",
-        f"dt limits  sound {s['dt_sound']:.3g} s, force {s['dt_force']:.3g} s, viscosity "
-        f"{s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, {dt_word}",
+        f"dt limits  {'sound' if sc['solver.scheme'] == 'wcsph' else 'flow'} "
+        f"{s['dt_sound'] if sc['solver.scheme'] == 'wcsph' else s['dt_flow']:.3g} s, force "
+        f"{s['dt_force']:.3g} s, viscosity {s['dt_viscosity']:.3g} s -> dt {s['dt']:.3g} s, "
+        f"{dt_word}" + ("" if sc["solver.scheme"] == "wcsph" else f" ({sc['solver.scheme']})"),
         f"output     {shown(Path(out).absolute())}: {s['frames']} frames every {sc['output.interval']:g} s, about "
         f"{human_bytes(s['output_bytes'])} before compression; solver memory "
         f"{human_bytes(s['memory_bytes'])}",
@@ -111,7 +113,11 @@ class Progress:
                        f"{sim.n:,} particles, {sps:.0f} steps/s, about {left:.0f} s left", err=True)
             return
         self.bar.n = round(min(sim.time, self.bar.total), 6)
-        self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s", refresh=False)
+        sv = getattr(sim.stepper, "solver", None)  # a pressure-solving scheme's last step
+        its = (f", {sv['iterations']}+{sv['divergence_iterations']} iterations"
+               if sv is not None and sim.stepper.scheme.name != "wcsph" else "")
+        self.bar.set_postfix_str(f"step {sim.steps}, {sim.n:,} particles, {sps:.0f} steps/s{its}",
+                                 refresh=False)
         self.bar.refresh()
 
     def close(self) -> None:
@@ -270,6 +276,10 @@ def run(scene, out, overrides, threads, resume, overwrite, max_steps, quiet):
         sim = RankSimulation(sc, comm)
     if not quiet:
         compiling_note(sim)
+    if sc["solver.scheme"] == "dfsph":  # (even with -q: its results are not yet to be trusted)
+        note("solver.scheme = 'dfsph' is experimental: a resting tank does not yet stay at rest "
+             "and a dam break goes unstable at the wall impact (docs/dfsph.md); 'wcsph' is the "
+             "validated scheme")
     info = sim.summary()
     if not quiet:
         click.echo(summary_text(sim, info, path), err=True)

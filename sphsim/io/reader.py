@@ -166,11 +166,15 @@ class Run:
         if not present.all():
             n = int(np.argmin(present))
         self.n_frames = n
-        self.times = t[:n]
-        self.steps = table["step"][:n].astype(np.int64)
-        self.walls = table["wall"][:n]
-        self.offsets = off[:n].astype(np.int64)
-        self.counts = cnt[:n].astype(np.int64)
+        self.times = np.asarray(table["time"][:n], dtype=np.float64)
+        self.steps = np.asarray(table["step"][:n], dtype=np.int64)
+        self.walls = np.asarray(table["wall"][:n], dtype=np.float64)
+        self.offsets = np.asarray(table["offset"][:n], dtype=np.int64)
+        self.counts = np.asarray(table["count"][:n], dtype=np.int64)
+        # a pressure-solving scheme's per-frame figures (empty for other runs and old files)
+        self.solver = {name: np.asarray(frames[name][:n], dtype=np.float64) for name in
+                       ("iterations", "divergence_iterations", "density_error",
+                        "divergence_error") if name in frames}
 
     # -- status ------------------------------------------------------------
 

@@ -120,6 +120,11 @@ def _reopen(p: Path, sim, lock: FileLock, state: str, params: dict, resolved: di
                              "stopped before its first frame); start it again")
         g = f[f"checkpoint/slot{cur}"]
         st = {name: g[name][...] for name in ("pos", "vel", "ids", "meta", "rho") if name in g}
+        if sim.stepper.carried:
+            if "carried" not in g:
+                raise InputError(f"--resume {p}: the file was not made with solver.scheme = "
+                                 f"'{sim.scene['solver.scheme']}'; give the scene it was made from")
+            st["carried"] = g["carried"][...]
         if st["pos"].dtype != sim.dtype:
             raise InputError(f"--resume {p}: the run used {st['pos'].dtype} but the scene asks "
                              f"for {sim.dtype}; give the same scene")
@@ -131,7 +136,7 @@ def _reopen(p: Path, sim, lock: FileLock, state: str, params: dict, resolved: di
         frames = sim.frames
         fr = f["frames"]
         rows = int(fr["offset"][frames - 1] + fr["count"][frames - 1]) if frames else 0
-        for name in ("time", "step", "wall", "offset", "count"):
+        for name in fr:  # (time, step, wall, offset, count, and a solver's figures)
             fr[name].resize((frames,))
         fields = list(f["particles"].keys())
         for name in fields:

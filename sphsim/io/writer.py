@@ -36,8 +36,9 @@ STATUS_BYTES = 1024
 HISTORY_BYTES = 4096  # /history: JSON list of the resumes (time, step, changed parameters)
 SIDECAR_EVERY = 5.0  # s of wall time between sidecar rewrites during a run
 # a checkpoint slot's datasets (Simulation.get_state; rho only with density.method =
-# "continuity": the densities and the last step's dt, which the next step's densities take)
-CHECKPOINT = ("pos", "vel", "ids", "meta", "rho")
+# "continuity": the densities and the last step's dt, which the next step's densities take;
+# carried only with a scheme that carries arrays over steps: dfsph's warm starts)
+CHECKPOINT = ("pos", "vel", "ids", "meta", "rho", "carried")
 FORMAT_VERSION = 1
 
 
@@ -154,6 +155,11 @@ def _pool():
     return _POOL
 
 
+# per-frame figures of a pressure-solving scheme (Simulation.solver_stats), written before
+# /frames/time (which completes a frame)
+SOLVER_FRAMES = ("iterations", "divergence_iterations", "density_error", "divergence_error")
+
+
 class Writer:
     """Writes one run. Use `create` for a new file or `resume` to continue one."""
 
@@ -164,8 +170,11 @@ class Writer:
         # the datasets a frame writes, looked up once (h5py lookups are slow); create and
         # resume make the writer once the file holds them
         self._parts = {name: f[f"particles/{name}"] for name in fields}
+        # (the solver's per-frame figures: a pressure-solving scheme's runs only)
         self._frames = {name: f[f"frames/{name}"] for name in
-                        ("time", "step", "wall", "offset", "count")}
+                        ("time", "step", "wall", "offset", "count") + SOLVER_FRAMES
+                        if name in f["frames"]}
+        # (carried: what a scheme keeps over steps, dfsph's; absent in files of other runs)
         self._slots = [{name: f[f"checkpoint/slot{slot}/{name}"]
                         for name in CHECKPOINT if name in f[f"checkpoint/slot{slot}"]}
                        for slot in (0, 1)]
@@ -258,8 +267,9 @@ class Writer:
         f.create_dataset("domain/hi", data=np.asarray(sc["domain.hi"], float))
         f.create_dataset("obstacles", data=np.array([[o["lo"], o["hi"]] for o in sc.obstacles],
                                                     float).reshape(-1, 2, dim))
+        solver = SOLVER_FRAMES if sim.solver_stats() is not None else ()
         for name, dt in (("time", "f8"), ("step", "i8"), ("wall", "f8"), ("offset", "i8"),
-                         ("count", "i8")):
+                         ("count", "i8")) + tuple((s, "f8") for s in solver):
             f.create_dataset(f"frames/{name}", shape=(0,), maxshape=(None,), dtype=dt, chunks=(1024,))
         for name in sc["output.fields"]:
             shape = _fields_shape(name, dim)
@@ -276,6 +286,10 @@ class Writer:
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
             if "rho" in sim.get_state():  # the continuity equation's densities are state
                 g.create_dataset("rho", shape=(0,), maxshape=(None,), dtype=sdt, chunks=(rows,))
+            carried = sum(a.shape[0] for a in sim.stepper.carried)
+            if carried:
+                g.create_dataset("carried", shape=(carried, 0), maxshape=(carried, None), dtype=sdt,
+                                 chunks=(carried, rows))
         f.create_dataset("checkpoint/current", data=np.int64(-1))
         if getattr(sim, "probes", None) is not None:
             create_probes(f, sim.probes, sc["fluid.spacing"])
@@ -321,8 +335,10 @@ class Writer:
                 else:
                     ds[off:off + n] = data[name]
                 ds.flush()
-            for name, val in (("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
-                              ("offset", off), ("count", n), ("time", sim.time)):
+            stats = sim.solver_stats() or {}
+            for name, val in ([(s, stats[s]) for s in SOLVER_FRAMES if s in fr] +
+                              [("step", sim.steps), ("wall", _time.perf_counter() - self._wall0),
+                               ("offset", off), ("count", n), ("time", sim.time)]):
                 ds = fr[name]
                 ds.resize((k + 1,))
                 ds[k] = val

@@ -23,6 +23,9 @@ from .domain import RankStepper, Slabs, split_axis
 
 def refuse(scene, size: int) -> None:
     """What a run on ranks cannot do yet, as bad input."""
+    if scene["solver.scheme"] != "wcsph":  # (its solves would need a halo exchange an iteration)
+        raise InputError(f"{scene.source}: solver.scheme = '{scene['solver.scheme']}' does not run "
+                         "on MPI ranks yet (WCSPH does); run it without mpiexec")
     periodic = [bool(x) for x in L.choices_from_scene(scene).periodic]
     if split_axis(scene["domain.lo"], scene["domain.hi"], periodic) is None:
         raise InputError(f"{scene.source}: every axis is periodic, so the domain cannot be cut "

@@ -17,7 +17,7 @@ from . import layout as L
 from ..errors import SceneError, UnstableError
 from ..physics.energy import energy, eos_of
 from .integrator import WATCH_CAUSES
-from ..scene.particles import Emitter, initial_particles, lattice_neighbours
+from ..scene.particles import Emitter, initial_particles, lattice_neighbours, resting_pressure
 from ..scene.loader import Scene
 from .scheme import DtLimits
 from .probes import Sampler
@@ -103,6 +103,16 @@ class Simulation:
         self.stepper = self._make_stepper(pos, vel, cap,
                                           int(lat * (1 + sc["kernel.skin"]) ** self.dim) + 8,
                                           obst, phased)
+        if sc["solver.scheme"] == "dfsph":  # its solve starts from a resting block's pressure
+            self.stepper.warm[0, :pos.shape[1]] = resting_pressure(sc) / sc["fluid.rest_density"] ** 2
+        # what an incompressible scheme's solves read (dfsph.py): its tolerances [fractions]
+        # and iteration limits, and the flow limit of a step at rest speeds
+        self.stepper.scene_solver = dict(
+            density_tolerance=sc["solver.density_tolerance"] / 100,
+            divergence_tolerance=sc["solver.divergence_tolerance"] / 100,
+            min_iterations=sc["solver.min_iterations"], max_iterations=sc["solver.max_iterations"])
+        self.stepper.dt_ref_rule = lambda v2: min(self.dt_limits(0.0, v2).smallest(),
+                                                  sc["time.dt_max"])
         self.next_id = pos.shape[1]
         self.time = 0.0
         self.steps = 0
@@ -117,13 +127,15 @@ class Simulation:
         self._energy_fail: float | None = None
         self._eos: dict | None = None  # metrics.eos_of, for the energy watch
         self.settle_steps = 0  # steps of settle() before step 0
+        self._solver_sum = np.zeros(4)  # a scheme's solves since the last frame (solver_stats)
+        self._solver_steps = 0
         # the scene's probes, gauges and forces (probes.py); None: none, nothing compiled
         self.probes = Sampler(sc, self.choices) if sc.probes or sc.gauges or sc.forces else None
 
     def _make_stepper(self, pos, vel, cap: int, hint: int, obst, phased: bool) -> Stepper:
         """The stepper of the initial particles (a rank's in parallel/rank.py)."""
         return Stepper(self.choices, self.prm, pos, vel, np.arange(pos.shape[1]), cap, hint,
-                       obst, phased=phased)
+                       obst, phased=phased, scheme=self.scene["solver.scheme"])
 
     # -- views of the current state (first n particles) ---------------------
     @property
@@ -184,7 +196,7 @@ class Simulation:
             mean_neighbours=float(interior.mean()) if interior.size else 0.0,
             max_neighbours=int(interior.max()) if n else 0,
             density_ratio=(float(ratio.mean()), float(ratio.min()), float(ratio.max())) if n else (0, 0, 0),
-            dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity,
+            dt_sound=lim.sound, dt_force=lim.force, dt_viscosity=lim.viscosity, dt_flow=lim.flow,
             dt=fixed if fixed > 0 else min(lim.smallest(), self.scene["time.dt_max"]),
             adaptive=fixed <= 0, frames=frames,
             output_bytes=int(frames * (n + n_end) / 2 * per_particle),
@@ -247,6 +259,11 @@ class Simulation:
         self.time += dt
         self.steps += 1
         self.last_dt = dt
+        sv = getattr(self.stepper, "solver", None)
+        if sv is not None and self.stepper.scheme.name != "wcsph":
+            self._solver_sum += (sv["iterations"], sv["divergence_iterations"],
+                                 sv["density_error"], sv["divergence_error"])
+            self._solver_steps += 1
         if not nbad and self._collapse is None:
             self._watch_energy()
             if self.probes is not None and self.probes.due(self.time):
@@ -264,7 +281,14 @@ class Simulation:
                   if np.any(flags == c)}
         ids = s.ids[bad][:10].tolist()
         speed = float(np.sqrt((s.vel[:, bad] ** 2).sum(0)).max()) if bad.size else 0.0
-        if self._collapse is not None and not bad.size:
+        fail = getattr(s, "solver", {}).get("failure")
+        if fail is not None:
+            causes = {f"the {fail['kind']} solve did not converge in {fail['iterations']} "
+                      f"iterations (mean compression {100 * fail['error']:.3g} %, "
+                      f"solver.density_tolerance {100 * fail['tolerance']:.3g} %; "
+                      f"solver.max_iterations {self.scene['solver.max_iterations']}); the most "
+                      "compressed": int(bad.size)}
+        elif self._collapse is not None and not bad.size:
             causes = {f"adaptive time step collapsed to {self._collapse:.3g} s (below time.dt_min)": n}
         elif self._energy_fail is not None and not bad.size:
             why = ("" if self.scene["kernel.gradient"] == "density" else
@@ -275,7 +299,8 @@ class Simulation:
                       f"= {self.scene['watch.max_energy_growth']:g}: the scheme is creating "
                       f"energy{why}": n}
         cause = "; ".join(f"{k}: {v} particle(s)" for k, v in causes.items())
-        hint = ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
+        hint = ("raise solver.max_iterations, loosen solver.density_tolerance, or take smaller "
+                "steps (lower solver.cfl or time.dt_max)") if fail is not None else ("use a smaller time step (time.dt, or time.dt = 0 for adaptive CFL steps), a stiffer "
                 "equation of state (raise eos.sound_speed or eos.k) if the fluid compresses, a "
                 "softer one if particles are flung out, or a finer resolution (smaller fluid.spacing)")
         lim = (f"limits: speed {self.scene['watch.max_speed']:g} x c = "
@@ -348,6 +373,17 @@ class Simulation:
         self.settle_steps = steps
         return steps
 
+    SOLVER_STATS = ("iterations", "divergence_iterations", "density_error", "divergence_error")
+
+    def solver_stats(self) -> dict | None:
+        """A pressure-solving scheme's means over the steps since the last frame (dfsph.py):
+        iterations of the constant-density and the divergence solves, and their final errors
+        (fractions of rho0); None for a scheme without solves."""
+        if self.stepper.scheme.name == "wcsph":
+            return None
+        k = max(self._solver_steps, 1)
+        return dict(zip(self.SOLVER_STATS, (self._solver_sum / k).tolist()))
+
     def _frame(self, writer, failed: bool = False) -> None:
         if not failed:
             self.frames += 1
@@ -360,6 +396,8 @@ class Simulation:
         t0 = time.perf_counter()
         writer.write_frame(self, failed=failed)
         self.wall_output += time.perf_counter() - t0
+        self._solver_sum[:] = 0.0
+        self._solver_steps = 0
 
     # -- exact state for checkpoints and --resume ---------------------------
     def get_state(self) -> dict:
@@ -371,6 +409,8 @@ class Simulation:
                   meta=np.array(meta, np.float64))
         if self.choices.continuity:  # the densities, then the dt their next advance takes
             st["rho"] = np.append(s.rho[:n], s.prm[L.DT_LAST]).astype(s.dtype)
+        if s.carried:  # what the scheme carries over steps (dfsph: its solves' warm start)
+            st["carried"] = np.concatenate([a[:, :n] for a in s.carried])
         return st
 
     def set_state(self, st: dict) -> None:
@@ -379,6 +419,10 @@ class Simulation:
         n = int(meta[2])
         s.n = n
         s.pos[:, :n], s.vel[:, :n], s.ids[:n] = st["pos"], st["vel"], st["ids"]
+        k = 0
+        for a in s.carried:
+            a[:, :n] = st["carried"][k:k + a.shape[0]]
+            k += a.shape[0]
         s.stale = True
         s.moved2 = math.inf
         s.summed = False  # (continuity: the densities start again from their kernel sum ...)
