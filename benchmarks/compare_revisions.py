@@ -55,25 +55,36 @@ Simulation(load_scene(None, ["time.duration=100"])).run(max_steps=2)
 
 
 def starts(a, trees, tmp) -> int:
+    import resource
+
+    def cpu() -> float:  # CPU s of the finished children (a cold start's compile helpers too)
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
     cold: dict[str, list[float]] = {r: [] for r in a.revs}
     warm: dict[str, list[float]] = {r: [] for r in a.revs}
+    cpus: dict[str, list[float]] = {r: [] for r in a.revs}
     for rnd in range(a.rounds):
         for rev, wt in trees.items():
             cache = tmp / f"start-{rnd}-{rev.replace('/', '_')}"
             env = dict(os.environ, PYTHONPATH=str(wt), SPHSIM_CACHE_DIR=str(cache))
             for into in (cold, warm):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cpu()
                 out = subprocess.run([sys.executable, "-c", START, str(a.threads)], env=env,
                                      capture_output=True, text=True, cwd=str(wt))
                 if out.returncode:
                     print(f"{rev}: failed\n{out.stderr[-2000:]}")
                     return 1
                 into[rev].append(time.perf_counter() - t0)
-    print(f"{'revision':14s} {'cold s (median)':>16s} {'vs first':>9s} {'warm s (median)':>16s} {'vs first':>9s}")
+                if into is cold:
+                    cpus[rev].append(cpu() - c0)
+    print(f"{'revision':14s} {'cold s (median)':>16s} {'vs first':>9s} {'cold CPU s':>11s} "
+          f"{'vs first':>9s} {'warm s (median)':>16s} {'vs first':>9s}")
     c0, w0 = statistics.median(cold[a.revs[0]]), statistics.median(warm[a.revs[0]])
+    u0 = statistics.median(cpus[a.revs[0]])
     for rev in a.revs:
-        c, w = statistics.median(cold[rev]), statistics.median(warm[rev])
-        print(f"{rev:14s} {c:16.2f} {c0 / c:8.2f}x {w:16.2f} {w0 / w:8.2f}x   "
+        c, w, u = statistics.median(cold[rev]), statistics.median(warm[rev]), statistics.median(cpus[rev])
+        print(f"{rev:14s} {c:16.2f} {c0 / c:8.2f}x {u:11.1f} {u0 / u:8.2f}x {w:16.2f} {w0 / w:8.2f}x   "
               f"cold {', '.join(f'{t:.1f}' for t in cold[rev])}; warm {', '.join(f'{t:.2f}' for t in warm[rev])}")
     print(f"start of the built-in dam break + 2 steps, threads {a.threads}, {a.rounds} rounds")
     return 0

@@ -98,4 +98,4 @@ def test_a_shipped_scene_runs_by_name_from_any_folder(in_tmp, cli):
     res = cli("run", "tank2d", "-q")
     assert res.exit_code == 2 and "is a folder" in res.stderr
     res = cli("run", "no_such_scene", "-q")
-    assert res.exit_code == 2 and "or the name of a shipped one: dambreak," in res.stderr
+    assert res.exit_code == 2 and "or the name of a shipped one: cube_dambreak, cube_dambreak_dfsph, dambreak," in res.stderr

@@ -284,7 +284,7 @@ class Writer:
             g.create_dataset("vel", shape=(dim, 0), maxshape=(dim, None), dtype=sdt, chunks=(dim, rows))
             g.create_dataset("ids", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(rows,))
             g.create_dataset("meta", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(64,))
-            if "rho" in sim.get_state():  # the continuity equation's densities are state
+            if sc["density.method"] == "continuity":  # its densities are state (get_state's rho)
                 g.create_dataset("rho", shape=(0,), maxshape=(None,), dtype=sdt, chunks=(rows,))
             carried = sum(a.shape[0] for a in sim.stepper.carried)
             if carried:

@@ -23,6 +23,15 @@ from .domain import RankStepper, Slabs, split_axis
 
 def refuse(scene, size: int) -> None:
     """What a run on ranks cannot do yet, as bad input."""
+    # (written beside the ranks, not yet for them: each needs its own exchange)
+    if scene.probes or scene.gauges or scene.forces:
+        raise InputError(f"{scene.source}: probes, gauges and wall forces do not run on MPI ranks "
+                         "yet; run the scene without mpiexec, or without its [[probe]], [[gauge]] "
+                         "and [[force]] tables")
+    if scene["density.method"] != "summation":
+        raise InputError(f"{scene.source}: density.method = '{scene['density.method']}' does not "
+                         "run on MPI ranks yet (the halo's densities would be integrated from "
+                         "partial sums); use density.method = 'summation' or run without mpiexec")
     if scene["solver.scheme"] != "wcsph":  # (its solves would need a halo exchange an iteration)
         raise InputError(f"{scene.source}: solver.scheme = '{scene['solver.scheme']}' does not run "
                          "on MPI ranks yet (WCSPH does); run it without mpiexec")

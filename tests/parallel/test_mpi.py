@@ -302,6 +302,21 @@ def test_a_scene_ranks_cannot_run_is_refused_once(tmp_path):
     assert not (tmp_path / "x.h5").exists()
 
 
+@pytest.mark.parametrize("extra, words", [
+    ('\n[solver]\nscheme = "dfsph"\n', "solver.scheme = 'dfsph' does not run on MPI ranks"),
+    ('\n[density]\nmethod = "continuity"\n', "density.method = 'continuity' does not run"),
+    ('\n[[probe]]\nname = "p1"\nat = [0.5, 0.02]\n', "probes, gauges and wall forces do not run"),
+])
+def test_what_ranks_do_not_run_yet_is_refused_once(tmp_path, extra, words):
+    scene = tmp_path / "s.toml"
+    scene.write_text(DAM.read_text() + extra)
+    p = _run(2, "-m", "sphsim", "run", scene, "-o", tmp_path / "x.h5", check=False)
+    assert p.returncode == 2, p.stderr
+    lines = [x for x in p.stderr.splitlines() if x.startswith("sphsim: error:")]
+    assert len(lines) == 1 and words in lines[0], p.stderr
+    assert not (tmp_path / "x.h5").exists()
+
+
 def test_more_ranks_than_particles_is_refused_once(tmp_path):
     scene = tmp_path / "two.toml"
     scene.write_text(DAM.read_text().replace("hi = [1.0, 1.0]", "hi = [0.08, 0.04]"))
