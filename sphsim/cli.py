@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from .version import __version__
-from .console import HELP, fail, friendly, note, shown
+from .console import HELP, fail, friendly, human_bytes, note, shown
 from .errors import InputError, OutputError, UnstableError
 
 
@@ -35,14 +35,6 @@ def compiling_note(sim) -> None:
         k = precompile.workers()
         click.echo(f"compiling  the solver for this scene's choices, in {k} process"
                    f"{'es' if k > 1 else ''} (once: numba caches it for later runs)", err=True)
-
-
-def human_bytes(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB", "TB"):
-        if n < 1024 or unit == "TB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
-        n /= 1024
-    return f"{n:.1f} TB"
 
 
 def summary_text(sim, s: dict, out) -> str:

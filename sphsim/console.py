@@ -111,3 +111,12 @@ def _lines(items, desc: str, unit: str):
             last = now
             click.echo(f"{desc}: {i} of {len(items)} {unit}s", err=True)
         yield item
+
+
+def human_bytes(n: float) -> str:
+    """A byte count as people read it: 512 B, 1.5 KB, 3.2 GB (powers of 1024)."""
+    for unit in ("B", "KB", "MB", "GB", "TB"):
+        if n < 1024 or unit == "TB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TB"

@@ -12,13 +12,7 @@ import time
 
 import click
 
-from ..console import HELP, friendly
-
-
-def _human(n: float) -> str:
-    from ..cli import human_bytes
-
-    return human_bytes(n)
+from ..console import HELP, friendly, human_bytes
 
 
 def _summary(study, states) -> list[str]:
@@ -29,7 +23,7 @@ def _summary(study, states) -> list[str]:
              f"scene      {study.scene_source}" + (f" with --set {' --set '.join(study.fixed)}"
                                                    if study.fixed else ""),
              f"particles  {min(parts):,}..{max(parts):,} per run, {sum(parts):,} in all",
-             f"output     about {_human(sum(r.output_bytes for r in study.runs))} before "
+             f"output     about {human_bytes(sum(r.output_bytes for r in study.runs))} before "
              f"compression, {n} file{'s' if n != 1 else ''}"]
     count = {s: states.count(s) for s in set(states)}
     done = count.get("complete", 0) + count.get("unstable", 0)

@@ -1,1 +1,3 @@
-"""Pictures of a run read back from its file: movies and stills off-screen (render)."""
+"""What a run read back from its file shows: movies and stills off-screen (render), the fluid
+surface (surface), VTK and mesh files for other tools (export), the probes' tables and plots
+(probes)."""
